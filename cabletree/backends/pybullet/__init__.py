@@ -1,0 +1,1 @@
+"""The PyBullet simulation backend (DESIGN §5, §6)."""

@@ -1,0 +1,1 @@
+"""The hardware backend: UR5 via ur_rtde, Dynamixel grippers, GelSight cameras (DESIGN §12)."""

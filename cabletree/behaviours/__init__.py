@@ -1,0 +1,1 @@
+"""py_trees behaviours and conditions over the skills, registered by name."""

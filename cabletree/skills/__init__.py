@@ -1,0 +1,1 @@
+"""Skills: stateful, one control cycle per call, usable without a tree. No py_trees imports."""
