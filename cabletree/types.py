@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = [
+    "BallPress",
     "CableEstimate",
     "CableState",
     "PadContact",
@@ -184,3 +185,22 @@ class PadContact:
     normal_force_n: float = 0.0
     friction_force_n: tuple[float, float] = (0.0, 0.0)
     in_contact: bool = False
+
+
+@dataclass(frozen=True)
+class BallPress:
+    """A calibration press: a ball of known radius pressed into the gel.
+
+    On a real sensor the user knows the radius; position and depth may be estimated from the
+    image. In the simulator they are known exactly.
+
+    Args:
+        x_m, y_m: ball centre projected on the pad, sensor frame, metres (NaN if unknown).
+        radius_m: ball radius, metres.
+        depth_m: indentation depth at the centre, metres (NaN if unknown).
+    """
+
+    x_m: float
+    y_m: float
+    radius_m: float
+    depth_m: float
