@@ -1,0 +1,14 @@
+"""A cheap, deterministic trial function for testing the experiment runner."""
+
+import numpy as np
+
+
+def dummy_trial(condition: dict, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    if condition.get("crash"):
+        raise RuntimeError("boom")
+    speed = condition["speed_m_s"]
+    return {"status": "SUCCESS", "followed_fraction": float(rng.uniform(0.9, 1.0)),
+            "regrasps": int(rng.integers(1, 4)), "emergency_regrasps": 0,
+            "distance_per_regrasp_m": 0.4, "mean_speed_m_s": speed * 0.9,
+            "trajectory": [[0.0, 0.0, 0.0], [1.0, 0.1, float(rng.normal(0, 1e-3))]]}

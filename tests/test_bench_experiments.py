@@ -1,0 +1,91 @@
+"""The experiment runner: seeding, executors, resuming, aggregates, report and plots."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from cabletree.bench.experiments import (
+    Trial,
+    aggregate,
+    plot_metrics,
+    plot_trajectories,
+    run_trials,
+    trial_seed,
+    write_report,
+)
+
+FN = "bench_dummy_trials:dummy_trial"
+HERE = str(Path(__file__).parent)
+
+
+def trials():
+    return [Trial("demo", {"controller": c, "cable": "usb_nylon", "speed_m_s": 0.025}, i)
+            for c in ("lqr", "p") for i in range(3)]
+
+
+def test_seed_depends_on_identity_only():
+    a = trial_seed("s", {"controller": "lqr", "speed_m_s": 0.025}, 1)
+    assert a == trial_seed("s", {"speed_m_s": 0.025, "controller": "lqr"}, 1)
+    assert a != trial_seed("s", {"controller": "lqr", "speed_m_s": 0.025}, 2)
+    assert a != trial_seed("t", {"controller": "lqr", "speed_m_s": 0.025}, 1)
+
+
+def test_results_do_not_depend_on_jobs(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(HERE)
+    serial = run_trials(trials(), FN, tmp_path / "a", jobs=1, progress=False)
+    parallel = run_trials(trials(), FN, tmp_path / "b", jobs=2, progress=False)
+    assert [r["followed_fraction"] for r in serial] == [r["followed_fraction"] for r in parallel]
+    assert json.loads((tmp_path / "a" / "results.json").read_text())["trials"][0]["seed"] == \
+        serial[0]["seed"]
+
+
+def test_rerun_skips_finished_trials_and_a_crash_is_a_result(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(HERE)
+    ts = trials()[:2]
+    run_trials(ts, FN, tmp_path, progress=False)
+    # mark a finished trial so that a rerun would overwrite it if it ran it again
+    f = tmp_path / "trials" / f"{ts[0].key}.json"
+    rec = json.loads(f.read_text())
+    rec["followed_fraction"] = -1.0
+    f.write_text(json.dumps(rec))
+    (tmp_path / "trials" / f"{ts[1].key}.json").write_text("{ broken")  # damaged: rerun it
+    crash = Trial("demo", {"controller": "x", "cable": "c", "speed_m_s": 0.1, "crash": True})
+    out = run_trials([*ts, crash], FN, tmp_path, progress=False)
+    assert out[0]["followed_fraction"] == -1.0
+    assert 0.9 <= out[1]["followed_fraction"] <= 1.0
+    assert out[2]["status"] == "ERROR" and "boom" in out[2]["error"]
+
+
+def test_aggregate_report_and_plots(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(HERE)
+    recs = run_trials(trials(), FN, tmp_path, progress=False)
+    agg = aggregate(recs)
+    assert [a["controller"] for a in agg] == ["lqr", "p"]
+    assert agg[0]["trials"] == 3
+    assert agg[0]["velocity_norm"] == pytest.approx(0.9)
+    assert agg[0]["distance_per_regrasp_norm"] == pytest.approx(0.4 / 0.45)
+    assert 0.9 <= agg[0]["followed_fraction"] <= 1.0 and agg[0]["followed_fraction_std"] >= 0
+    png = plot_metrics(tmp_path, agg, "demo")
+    traj = plot_trajectories(tmp_path, recs, "demo")
+    report = write_report(tmp_path, "Demo", agg, argv=["bench", "demo"],
+                          images=[png.name, traj.name])
+    text = report.read_text()
+    assert "Command: `cabletree bench demo`" in text and "| lqr |" in text
+    import cv2
+
+    for p in (png, traj):
+        img = cv2.imread(str(p))
+        assert img is not None and img.std() > 10  # not blank
+
+
+def test_dask_executor_gives_the_same_results(tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    monkeypatch.syspath_prepend(HERE)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([HERE, os.environ.get("PYTHONPATH", "")]))
+    local = run_trials(trials(), FN, tmp_path / "a", jobs=1, progress=False)
+    dask = run_trials(trials(), FN, tmp_path / "b", jobs=2, executor="dask", progress=False)
+    assert [r["followed_fraction"] for r in local] == [r["followed_fraction"] for r in dask]
