@@ -1,0 +1,133 @@
+"""Contact region of a depth map and the cable pose read off it by PCA.
+
+The contact region is where the gel is pressed in deeper than a threshold. Its principal axis is
+the cable's direction (theta), its centroid a point on the cable axis (y is where that axis
+crosses the pad's centre line x = 0), its area the grasp quality S, and its extent across the
+axis the contact width (the plug housing is wider than the cable).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ContactParams", "ContactShape", "contact_mask", "measure_contact", "wrap_half_turn"]
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Thresholds of the contact analysis.
+
+    Args:
+        min_depth_m: pixels pressed in deeper than this belong to the contact.
+        depth_fraction: ... or deeper than this fraction of the deepest point, whichever is
+            larger; this follows the imprint's rim as the load changes.
+        min_pixels: fewer contact pixels than this is no contact (noise specks).
+        quality_area_m2: contact area from which the imprint is good (S = 1).
+        width_bin_m: length of the slices along the axis in which the width is measured.
+    """
+
+    min_depth_m: float = 0.03e-3
+    depth_fraction: float = 0.2
+    min_pixels: int = 30
+    quality_area_m2: float = 4e-6
+    width_bin_m: float = 0.5e-3
+
+
+@dataclass(frozen=True)
+class ContactShape:
+    """What the contact region says.
+
+    Args:
+        y: cable axis offset across the pad where it crosses x = 0, metres.
+        theta: axis angle to sensor X, radians in ``(-pi/2, pi/2]``.
+        centroid_m: ``(x, y)`` centroid of the region, metres.
+        area_m2: region area.
+        width_m: median extent across the axis over the slices along it.
+        max_depth_m: deepest indentation in the region.
+        valid: False when there is no contact.
+    """
+
+    y: float = 0.0
+    theta: float = 0.0
+    centroid_m: tuple[float, float] = (0.0, 0.0)
+    area_m2: float = 0.0
+    width_m: float = 0.0
+    max_depth_m: float = 0.0
+    valid: bool = False
+
+
+def wrap_half_turn(angle_rad: float) -> float:
+    """An axis direction wrapped to ``(-pi/2, pi/2]`` (an axis has no sign)."""
+    a = math.fmod(angle_rad, math.pi)
+    if a <= -math.pi / 2:
+        a += math.pi
+    elif a > math.pi / 2:
+        a -= math.pi
+    return a
+
+
+def contact_mask(depth_m: np.ndarray, params: ContactParams = ContactParams()) -> np.ndarray:
+    """Boolean mask of the pixels in contact.
+
+    Args:
+        depth_m: ``H x W`` indentation depth, metres, zero where the gel is untouched.
+        params: thresholds.
+
+    Returns:
+        ``H x W`` bool mask.
+    """
+    peak = float(depth_m.max())
+    return depth_m > max(params.min_depth_m, params.depth_fraction * peak)
+
+
+def measure_contact(depth_m: np.ndarray, step_m: float,
+                    params: ContactParams = ContactParams(),
+                    mask: np.ndarray | None = None) -> ContactShape:
+    """PCA pose, area and width of the contact region of a depth map.
+
+    Args:
+        depth_m: ``h x w`` indentation depth, metres; may be a downsampled image of the sensor.
+        step_m: pixel size of ``depth_m``, metres. The image centre is the pad-frame origin
+            (as in :meth:`cabletree.types.SensorGeometry.to_pixels`).
+        params: thresholds.
+        mask: precomputed contact mask (default: :func:`contact_mask`).
+
+    Returns:
+        The contact's shape; ``valid`` is False without a contact.
+    """
+    if mask is None:
+        mask = contact_mask(depth_m, params)
+    rows, cols = np.nonzero(mask)
+    n = rows.size
+    if n < params.min_pixels:
+        return ContactShape()
+    h, w = depth_m.shape
+    # pixel centres in pad metres; the image centre is the pad origin at any scale
+    x = (cols - (w - 1) / 2.0) * step_m
+    y = (rows - (h - 1) / 2.0) * step_m
+    cx = float(x.mean())
+    cy = float(y.mean())
+    dx = x - cx
+    dy = y - cy
+    sxx = float(dx @ dx) / n
+    syy = float(dy @ dy) / n
+    sxy = float(dx @ dy) / n
+    # major axis direction of the 2x2 covariance in closed form
+    theta = wrap_half_turn(0.5 * math.atan2(2.0 * sxy, sxx - syy))
+    c, s = math.cos(theta), math.sin(theta)
+    # where the axis crosses x = 0; |theta| near pi/2 has no such crossing, keep the centroid
+    y0 = cy - cx * s / c if abs(c) > 1e-3 else cy
+    area = n * step_m * step_m
+    along = dx * c + dy * s
+    bin_m = max(params.width_bin_m, step_m)
+    idx = np.floor((along - along.min()) / bin_m).astype(np.int64)
+    counts = np.bincount(idx)
+    # the end slices are cut by the frame or the imprint's rounded ends: measure inside them
+    inner = counts[1:-1] if counts.size > 2 else counts
+    inner = inner[inner > 0]
+    width = float(np.median(inner)) * step_m * step_m / bin_m if inner.size else 0.0
+    return ContactShape(y=y0, theta=theta, centroid_m=(cx, cy), area_m2=area, width_m=width,
+                        max_depth_m=float(depth_m[rows, cols].max()), valid=True)

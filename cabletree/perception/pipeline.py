@@ -1,0 +1,138 @@
+"""The perception entry point: one tactile frame in, one :class:`CableEstimate` out.
+
+Per frame: downsample, colour difference -> slopes (calibration table), slopes -> depth
+(free-boundary Poisson), contact region -> pose, area, quality and width (PCA), and markers ->
+mean displacement D. Only the marker tracker keeps state between frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cabletree.perception.calibration import Calibration, downsample
+from cabletree.perception.contact import (
+    ContactParams,
+    ContactShape,
+    contact_mask,
+    measure_contact,
+)
+from cabletree.perception.depth import PoissonSolver
+from cabletree.perception.markers import MarkerParams, MarkerTracker, detect_markers
+from cabletree.types import CableEstimate, TactileFrame
+
+__all__ = ["Observation", "TactilePipeline"]
+
+_DEFAULT_MARKERS = MarkerParams()
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Everything one frame gave, for inspection and plots.
+
+    Args:
+        estimate: the cable estimate.
+        depth_m: indentation depth at the pipeline's scale, metres.
+        mask: contact region at the pipeline's scale.
+        shape: the contact analysis.
+        marker_displacement_px: ``N x 2`` displacement of each reference marker, full-res px.
+        markers_found: which reference markers were detected in this frame.
+    """
+
+    estimate: CableEstimate
+    depth_m: np.ndarray
+    mask: np.ndarray
+    shape: ContactShape
+    marker_displacement_px: np.ndarray
+    markers_found: np.ndarray
+
+
+class TactilePipeline:
+    """Tactile perception of one sensor.
+
+    Args:
+        calibration: the sensor's calibration (reference frame, slope table, geometry).
+        contact: contact-region thresholds (default: :class:`ContactParams`'s).
+        markers: marker detection and matching settings; None disables marker tracking
+            (``friction_d`` is then 0).
+        baseline_quantile: the untouched gel's depth is taken as this quantile of the depth
+            map (the imprint covers well under this fraction of the pad).
+    """
+
+    def __init__(self, calibration: Calibration, contact: ContactParams | None = None,
+                 markers: MarkerParams | None = _DEFAULT_MARKERS, baseline_quantile: float = 0.3):
+        self.calibration = calibration
+        self.contact_params = contact or ContactParams()
+        self.marker_params = markers
+        self.baseline_quantile = baseline_quantile
+        h, w = calibration.reference_small.shape[:2]
+        self._solver = PoissonSolver(h, w)
+        self._tracker: MarkerTracker | None = None
+        if markers is not None:
+            ref_pts = detect_markers(calibration.reference, markers)
+            self._tracker = MarkerTracker(ref_pts, markers)
+
+    @property
+    def tracker(self) -> MarkerTracker | None:
+        """The marker tracker (None when marker tracking is off)."""
+        return self._tracker
+
+    def reset(self) -> None:
+        """Forget the marker motion history (call after the grip was released)."""
+        if self._tracker is not None:
+            self._tracker.reset()
+
+    def depth(self, image: np.ndarray) -> np.ndarray:
+        """Indentation depth of an image at the pipeline's scale, metres, ~0 off contact.
+
+        Args:
+            image: ``H x W x 3`` uint8 tactile image.
+        """
+        cal = self.calibration
+        gx, gy = cal.slopes(downsample(image, cal.scale))
+        depth = self._solver.solve(gx, gy, cal.step_m)
+        sample = depth[::3, ::3].ravel()
+        k = int(self.baseline_quantile * (sample.size - 1))
+        depth -= np.partition(sample, k)[k]
+        return depth
+
+    def observe(self, frame: TactileFrame) -> Observation:
+        """Run the pipeline on a frame and keep the intermediate results.
+
+        Args:
+            frame: the tactile frame.
+        """
+        image = frame.image
+        g = self.calibration.geometry
+        if image.shape != (g.height_px, g.width_px, 3):
+            raise ValueError(f"frame from sensor '{frame.sensor}' is {image.shape}, the "
+                             f"calibration is for {g.height_px}x{g.width_px}x3")
+        depth = self.depth(image)
+        mask = contact_mask(depth, self.contact_params)
+        shape = measure_contact(depth, self.calibration.step_m, self.contact_params, mask)
+        d_m = 0.0
+        if self._tracker is not None:
+            disp = self._tracker.update(detect_markers(image, self.marker_params))
+            d_m = float(np.hypot(*disp.mean(axis=0))) * g.m_per_px
+            found = self._tracker.found.copy()
+        else:
+            disp = np.zeros((0, 2))
+            found = np.zeros(0, dtype=bool)
+        quality = 1.0 if shape.valid and shape.area_m2 >= self.contact_params.quality_area_m2 \
+            else 0.0
+        est = CableEstimate(y=shape.y, theta=shape.theta, contact_area=shape.area_m2,
+                            quality=quality, width=shape.width_m, friction_d=d_m,
+                            valid=shape.valid, stamp_s=frame.stamp_s)
+        return Observation(est, depth, mask, shape, disp, found)
+
+    def estimate(self, frame: TactileFrame) -> CableEstimate:
+        """The cable estimate of one frame (DESIGN §7).
+
+        Args:
+            frame: the tactile frame.
+
+        Returns:
+            The estimate; ``valid`` is False when no contact was found.
+        """
+        return self.observe(frame).estimate
