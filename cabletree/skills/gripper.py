@@ -1,0 +1,126 @@
+"""Grasping and releasing with one gripper: a current-limited close or an open, then a settle check.
+
+Skills ``"gripper.moving"`` and ``"gripper.fixed"``. A grasp closes the fingers with a motor
+current limit (the force bound) and succeeds once the fingers have stopped moving for
+``settle_s`` on something at least ``min_object_width_m`` wide; closing onto nothing fails.
+An open succeeds once the fingers have stayed within ``tolerance_m`` of the target for
+``settle_s``.
+Everything goes through the backend's :class:`~cabletree.backends.base.Gripper`; time is the
+backend clock's.
+"""
+
+from __future__ import annotations
+
+import math
+
+from cabletree.backends.base import Gripper
+from cabletree.skills.context import RobotContext, SkillStatus, register_skill
+
+__all__ = ["GRIPPERS", "GripperSkill"]
+
+GRIPPERS: tuple[str, ...] = ("moving", "fixed")
+"""The grippers of the set-up."""
+
+
+class GripperSkill:
+    """Close (grasp) or open one gripper and report when it has settled.
+
+    Args:
+        context: the robot.
+        which: ``"moving"`` or ``"fixed"``.
+    """
+
+    def __init__(self, context: RobotContext, which: str):
+        if which not in GRIPPERS:
+            raise ValueError(f"gripper must be one of {GRIPPERS}, got {which!r}")
+        backend = context.backend
+        assert backend is not None
+        self.gripper: Gripper = (backend.moving_gripper if which == "moving"
+                                 else backend.fixed_gripper)
+        self.clock = backend.clock
+        self.which = which
+        self._mode: str | None = None
+        self._target_m = 0.0
+        self._settle_s = 0.0
+        self._timeout_s = math.inf
+        self._tolerance_m = 0.0
+        self._min_object_m = 0.0
+        self._start_s = 0.0
+        self._last_width_m = math.nan
+        self._still_since_s = 0.0
+        self.message = ""
+
+    def start_grasp(self, current_ma: float, width_m: float = 0.0, settle_s: float = 0.1,
+                    timeout_s: float = 2.0, min_object_width_m: float = 0.0005,
+                    still_tolerance_m: float = 5e-5) -> None:
+        """Begin closing onto an object.
+
+        Args:
+            current_ma: motor current limit (bounds the squeeze force).
+            width_m: width target (below the object's width to press on it).
+            settle_s: the fingers must be still this long to count as settled.
+            timeout_s: give up (FAILURE) after this long.
+            min_object_width_m: a settled width below this means nothing is held.
+            still_tolerance_m: width change per step that still counts as "still".
+        """
+        self.gripper.command_width(width_m, current_ma)
+        self._begin("grasp", width_m, settle_s, timeout_s, still_tolerance_m)
+        self._min_object_m = min_object_width_m
+
+    def start_open(self, width_m: float | None = None, settle_s: float = 0.05,
+                   timeout_s: float = 2.0, tolerance_m: float = 5e-4) -> None:
+        """Begin opening.
+
+        Args:
+            width_m: opening target (None: fully open).
+            settle_s: the fingers must be at the target this long.
+            timeout_s: give up (FAILURE) after this long.
+            tolerance_m: how close to the target counts as there.
+        """
+        sent = self.gripper.open(width_m)
+        self._begin("open", sent, settle_s, timeout_s, tolerance_m)
+
+    def _begin(self, mode: str, target_m: float, settle_s: float, timeout_s: float,
+               tolerance_m: float) -> None:
+        self._mode = mode
+        self._target_m = target_m
+        self._settle_s = max(settle_s, 0.0)
+        self._timeout_s = timeout_s
+        self._tolerance_m = tolerance_m
+        self._start_s = self.clock.now()
+        self._last_width_m = self.gripper.width()
+        self._still_since_s = self._start_s
+        self.message = f"{mode} {self.which} gripper"
+
+    def step(self) -> SkillStatus:
+        """One control cycle: RUNNING until settled, then SUCCESS or FAILURE."""
+        if self._mode is None:
+            self.message = "not started"
+            return SkillStatus.FAILURE
+        now = self.clock.now()
+        width = self.gripper.width()
+        moved = abs(width - self._last_width_m) > self._tolerance_m if self._mode == "grasp" \
+            else abs(width - self._target_m) > self._tolerance_m
+        if moved:
+            self._still_since_s = now
+        self._last_width_m = width
+        if now - self._still_since_s >= self._settle_s and now > self._start_s:
+            if self._mode == "grasp" and width < self._min_object_m:
+                self.message = (f"{self.which} gripper closed to {width * 1e3:.2f} mm: "
+                                "nothing in the grip")
+                return SkillStatus.FAILURE
+            self.message = f"{self.which} gripper settled at {width * 1e3:.2f} mm"
+            return SkillStatus.SUCCESS
+        if now - self._start_s > self._timeout_s:
+            self.message = (f"{self.which} gripper did not settle within {self._timeout_s:g} s "
+                            f"(width {width * 1e3:.2f} mm)")
+            return SkillStatus.FAILURE
+        return SkillStatus.RUNNING
+
+    def stop(self) -> None:
+        """Keep the present target (holding what is held); nothing else to undo."""
+        self._mode = None
+
+
+register_skill("gripper.moving", lambda context: GripperSkill(context, "moving"))
+register_skill("gripper.fixed", lambda context: GripperSkill(context, "fixed"))
