@@ -1,0 +1,681 @@
+"""Simulated GelSight fingertip (DESIGN §6): the true pad contact turned into uint8 images.
+
+The renderer sees only the contact geometry the simulator hands it (:class:`PadContact`:
+the cable centreline and radius in the pad frame, the normal and friction forces) and
+produces what a GelSight camera would see; nothing but pixels leaves it.
+
+Contact model (a Winkler foundation, chosen for being simple and monotone): the gel is a thin
+elastic layer whose pressure is proportional to the local indentation, ``p = k * delta``
+(``k = E / h``, Pa per metre). A cylinder of radius ``r`` pressed a depth ``d`` into it has a
+contact half-width ``a = sqrt(2 r d)`` (parabolic profile) and carries a line load
+``q = (4/3) k sqrt(2 r) d^(3/2)``. The cable lies between two parallel, symmetric pads, so at
+every point of the centreline the indentation is ``d_i = max(0, r_i - c)``, where ``2 c`` is
+the gap between the undeformed gel surfaces; ``c`` is solved (Brent) so that the line loads
+over the part of the cable on the pad add up to the normal force. A thicker part (the plug)
+therefore indents deeper and can lift the thin cable off the gel, as it does on the robot.
+
+Image formation, per frame: the indentation profile of the cylinder (exact circle) along the
+polyline, evaluated at half resolution in the contact's bounding box only; gel smoothing
+(Gaussian) and Sobel slopes at half resolution, brought to full resolution by a Gaussian
+pyramid step (``cv2.pyrUp``); shading by a table lookup (``cv2.remap``) of a three-light model
+(red, green, blue lights 120 degrees apart, Lambertian plus a specular lobe, colour cross-talk
+and a tone curve -- deliberately not a linear map that perception could simply invert) that
+multiplies a precomputed background (light fall-off across the pad, vignetting and a fixed gel
+texture); dark antialiased markers displaced by the shear field and by dilation; optical blur;
+sensor noise and uint8 quantisation.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import brentq
+
+from cabletree.backends.base import Clock, TactileSensor
+from cabletree.types import BallPress, PadContact, SensorGeometry, TactileFrame
+
+__all__ = ["GelModel", "GelSightRenderer", "SimTactileSensor"]
+
+_LUT_SIZE = 257
+_LUT_MAX_SLOPE = 3.0
+_NOISE_BANK = 8
+_NOISE_MARGIN_PX = 24
+
+
+@dataclass(frozen=True)
+class GelModel:
+    """Mechanical constants of the simulated gel.
+
+    Args:
+        foundation_stiffness_pa_per_m: Winkler modulus ``k = E / h`` (pressure per metre of
+            indentation); default: E = 0.2 MPa over a 2 mm layer.
+        shear_stiffness_n_per_m: lumped tangential stiffness; the gel surface in the contact
+            moves by friction force / this (default: 1 N -> 0.5 mm).
+        shear_decay_m: length over which the shear displacement fades outside the contact.
+        dilation_gain: outward marker displacement per metre of local indentation.
+        smoothing_m: Gaussian sigma of the gel's smoothing of the height map.
+        max_depth_fraction: indentation is capped at this fraction of the radius.
+    """
+
+    foundation_stiffness_pa_per_m: float = 1.0e8
+    shear_stiffness_n_per_m: float = 2000.0
+    shear_decay_m: float = 1.5e-3
+    dilation_gain: float = 0.6
+    smoothing_m: float = 0.12e-3
+    max_depth_fraction: float = 0.8
+
+
+_DEFAULT_GEOMETRY = SensorGeometry()
+_DEFAULT_GEL = GelModel()
+
+
+@dataclass(frozen=True)
+class _Segment:
+    """A piece of the pressed body in full-resolution pixel units (``d``: depth, px)."""
+
+    u0: float
+    v0: float
+    u1: float
+    v1: float
+    r0: float
+    r1: float
+    d0: float
+    d1: float
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+class GelSightRenderer:
+    """Turns the true contact on one pad into GelSight images.
+
+    Args:
+        geometry: image size and scale.
+        markers: marker grid ``(rows, cols)``: ``(7, 9)`` like the GelSight Mini, ``(10, 14)``
+            like the R1.5; ``(0, 0)`` for none.
+        seed: seeds the fixed gel texture and the noise.
+        noise_sigma: standard deviation of the sensor noise on the 0-255 scale.
+        gel: mechanical constants.
+        blur_sigma_px: optical blur of the camera, pixels (0 = none).
+    """
+
+    def __init__(
+        self,
+        geometry: SensorGeometry = _DEFAULT_GEOMETRY,
+        markers: tuple[int, int] = (7, 9),
+        seed: int = 0,
+        noise_sigma: float = 7.0,
+        gel: GelModel = _DEFAULT_GEL,
+        blur_sigma_px: float = 0.8,
+    ):
+        rows, cols = (int(m) for m in markers)
+        if rows < 0 or cols < 0:
+            raise ValueError(f"marker grid must be (rows, cols) >= 0, got {markers}")
+        if noise_sigma < 0:
+            raise ValueError(f"noise_sigma must be >= 0, got {noise_sigma}")
+        if geometry.height_px % 2 or geometry.width_px % 2:
+            raise ValueError(f"image size must be even, got {geometry.height_px} x "
+                             f"{geometry.width_px}")
+        self.geometry = geometry
+        self.markers = (rows, cols)
+        self.seed = int(seed)
+        self.noise_sigma = float(noise_sigma)
+        self.gel = gel
+        self.blur_sigma_px = float(blur_sigma_px)
+        self._rng = np.random.default_rng([self.seed, 0x6E1])
+        self._base_f = self._make_background()
+        self._base_u8 = np.clip(self._base_f + 0.5, 0, 255).astype(np.uint8)
+        self._lut = self._make_shading_lut()
+        self._grid = self._make_marker_grid()
+        self._noise_pos, self._noise_neg = self._make_noise_bank()
+        self._reference: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ public API
+
+    def render(self, contact: PadContact, frame_index: int | None = None) -> np.ndarray:
+        """One image of the pad in the given contact state.
+
+        Args:
+            contact: the true contact on this pad, sensor frame.
+            frame_index: makes the noise a function of ``(seed, frame_index)``; None draws it
+                from the renderer's own seeded stream.
+
+        Returns:
+            ``H x W x 3`` uint8 RGB image.
+        """
+        segments = self._contact_segments(contact)
+        fx, fy = contact.friction_force_n if segments else (0.0, 0.0)
+        return self._compose(segments, (float(fx), float(fy)), frame_index)
+
+    def render_ball(self, press: BallPress, frame_index: int | None = None) -> np.ndarray:
+        """One image of a ball of known radius pressed into the gel (a calibration frame).
+
+        Args:
+            press: ball centre on the pad, radius and indentation depth (all known).
+            frame_index: as in :meth:`render`.
+
+        Returns:
+            ``H x W x 3`` uint8 RGB image.
+        """
+        if not (press.radius_m > 0 and 0 <= press.depth_m < press.radius_m):
+            raise ValueError(f"a ball press needs radius > depth >= 0, got {press}")
+        u, v = self.geometry.to_pixels(press.x_m, press.y_m)
+        r = press.radius_m / self.geometry.m_per_px
+        d = press.depth_m / self.geometry.m_per_px
+        seg = _Segment(float(u), float(v), float(u), float(v), r, r, d, d)
+        return self._compose([seg] if d > 0 else [], (0.0, 0.0), frame_index)
+
+    def reference(self) -> np.ndarray:
+        """The no-contact frame as a user records it: the mean of 8 captures, quantised."""
+        if self._reference is None:
+            acc = np.zeros(self._base_f.shape, np.float32)
+            for i in range(8):
+                acc += self._compose([], (0.0, 0.0), frame_index=-1 - i)
+            self._reference = np.clip(acc / 8.0 + 0.5, 0, 255).astype(np.uint8)
+        return self._reference.copy()
+
+    def calibration_set(
+        self, n: int, radius_m: float = 0.002, seed: int = 0
+    ) -> list[tuple[np.ndarray, BallPress]]:
+        """Frames of a ball pressed at random known positions and depths.
+
+        This is what a user records on a real sensor to calibrate colour -> slope.
+
+        Args:
+            n: number of presses.
+            radius_m: ball radius.
+            seed: chooses positions, depths and noise.
+
+        Returns:
+            ``(image, press)`` pairs.
+        """
+        rng = np.random.default_rng([int(seed), 0xCA1])
+        half_x, half_y = (s / 2.0 for s in self.geometry.size_m)
+        out = []
+        for i in range(int(n)):
+            depth = float(rng.uniform(0.1e-3, min(0.6e-3, 0.4 * radius_m)))
+            a = math.sqrt(2.0 * radius_m * depth)
+            # keep the whole imprint on the pad so every press carries full information
+            mx, my = max(half_x - a - 0.5e-3, 0.0), max(half_y - a - 0.5e-3, 0.0)
+            press = BallPress(float(rng.uniform(-mx, mx)), float(rng.uniform(-my, my)),
+                              float(radius_m), depth)
+            out.append((self.render_ball(press, frame_index=-(1 << 20) - i - 1000 * seed),
+                        press))
+        return out
+
+    def contact_depth_m(self, contact: PadContact) -> np.ndarray:
+        """Indentation depth at each centreline point under the contact model (ground truth).
+
+        Args:
+            contact: the true contact.
+
+        Returns:
+            ``N`` depths, metres (zeros without contact).
+        """
+        radius = np.broadcast_to(np.asarray(contact.radius_m, float),
+                                 (len(contact.centreline_m),))
+        c = self._solve_gap(contact)
+        if c is None:
+            return np.zeros(len(radius))
+        return np.maximum(radius - c, 0.0)
+
+    def marker_positions(self, contact: PadContact) -> tuple[np.ndarray, np.ndarray]:
+        """Where the marker centres are under a contact (ground truth for tests).
+
+        Args:
+            contact: the true contact.
+
+        Returns:
+            ``(M x 2`` pixel positions ``(u, v)``, ``M`` booleans: inside the frame).
+        """
+        segments = self._contact_segments(contact)
+        fx, fy = contact.friction_force_n if segments else (0.0, 0.0)
+        pos = self._displaced_markers(segments, (float(fx), float(fy)))
+        return pos, self._inside(pos)
+
+    # ------------------------------------------------------------------ contact model
+
+    def _solve_gap(self, contact: PadContact) -> float | None:
+        """Half the gap ``c`` between the undeformed pads that carries the normal force."""
+        pts = np.asarray(contact.centreline_m, float).reshape(-1, 2)
+        force = float(contact.normal_force_n)
+        if not contact.in_contact or force <= 0 or len(pts) == 0:
+            return None
+        radius = np.broadcast_to(np.asarray(contact.radius_m, float), (len(pts),))
+        pts, radius = _resample(pts, radius, step_m=0.25e-3)
+        half_x, half_y = (s / 2.0 for s in self.geometry.size_m)
+        on_pad = (np.abs(pts[:, 0]) <= half_x + radius) & (np.abs(pts[:, 1]) <= half_y + radius)
+        if len(pts) > 1:
+            seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+            length = np.zeros(len(pts))
+            length[:-1] += seg / 2
+            length[1:] += seg / 2
+        else:
+            length = np.full(1, 2.0 * radius[0])  # a point contact: a short cylinder
+        weight = np.where(on_pad, length, 0.0) * (4.0 / 3.0) * np.sqrt(2.0 * radius)
+        weight *= self.gel.foundation_stiffness_pa_per_m
+        if not np.any(weight > 0):
+            return None
+        r_max = float(radius[weight > 0].max())
+
+        def excess(c: float) -> float:
+            return float(np.sum(weight * np.maximum(radius - c, 0.0) ** 1.5)) - force
+
+        c_lo = r_max * (1.0 - self.gel.max_depth_fraction)
+        if excess(c_lo) <= 0:
+            return c_lo  # the gel bottoms out
+        return float(brentq(excess, c_lo, r_max, xtol=1e-9))
+
+    def _contact_segments(self, contact: PadContact) -> list[_Segment]:
+        c = self._solve_gap(contact)
+        if c is None:
+            return []
+        g = self.geometry
+        pts = np.asarray(contact.centreline_m, float).reshape(-1, 2)
+        radius = np.broadcast_to(np.asarray(contact.radius_m, float), (len(pts),)).copy()
+        depth = np.maximum(radius - c, 0.0)
+        u, v = g.to_pixels(pts[:, 0], pts[:, 1])
+        uv = np.stack([u, v], axis=1)
+        r_px, d_px = radius / g.m_per_px, depth / g.m_per_px
+        keep = _simplify(uv, r_px, d_px)
+        uv, r_px, d_px = uv[keep], r_px[keep], d_px[keep]
+        if len(uv) == 1:
+            return [_Segment(uv[0, 0], uv[0, 1], uv[0, 0], uv[0, 1], r_px[0], r_px[0],
+                             d_px[0], d_px[0])] if d_px[0] > 0 else []
+        segs = []
+        for i in range(len(uv) - 1):
+            if d_px[i] <= 0 and d_px[i + 1] <= 0:
+                continue
+            lo = np.minimum(uv[i], uv[i + 1]) - max(r_px[i], r_px[i + 1])
+            hi = np.maximum(uv[i], uv[i + 1]) + max(r_px[i], r_px[i + 1])
+            if hi[0] < 0 or hi[1] < 0 or lo[0] > g.width_px or lo[1] > g.height_px:
+                continue
+            segs.append(_Segment(*(float(x) for x in (uv[i, 0], uv[i, 1], uv[i + 1, 0],
+                                                      uv[i + 1, 1], r_px[i], r_px[i + 1],
+                                                      d_px[i], d_px[i + 1]))))
+        return segs
+
+    # ------------------------------------------------------------------ image formation
+
+    def _compose(self, segments: list[_Segment], friction_n: tuple[float, float],
+                 frame_index: int | None) -> np.ndarray:
+        img = self._base_u8.copy()
+        if segments:
+            self._shade_contact(img, segments)
+        if self.markers[0] and self.markers[1]:
+            self._draw_markers(img, self._displaced_markers(segments, friction_n))
+        if self.blur_sigma_px > 0:
+            cv2.GaussianBlur(img, (5, 5), self.blur_sigma_px, dst=img)
+        if self.noise_sigma > 0:
+            self._add_noise(img, frame_index)
+        return img
+
+    def _shade_contact(self, img: np.ndarray, segments: list[_Segment]) -> None:
+        g = self.geometry
+        sigma_half = max(self.gel.smoothing_m / g.m_per_px / 2.0, 0.3)
+        pad = math.ceil(3 * sigma_half) + 3
+        lo_u = min(min(s.u0, s.u1) - max(s.r0, s.r1) for s in segments)
+        hi_u = max(max(s.u0, s.u1) + max(s.r0, s.r1) for s in segments)
+        lo_v = min(min(s.v0, s.v1) - max(s.r0, s.r1) for s in segments)
+        hi_v = max(max(s.v0, s.v1) + max(s.r0, s.r1) for s in segments)
+        # half-resolution window (index j <-> full-res column 2 j), padded for the smoothing
+        W2, H2 = g.width_px // 2, g.height_px // 2
+        j0 = max(math.floor(lo_u / 2) - pad, 0)
+        j1 = min(math.ceil(hi_u / 2) + pad + 1, W2)
+        i0 = max(math.floor(lo_v / 2) - pad, 0)
+        i1 = min(math.ceil(hi_v / 2) + pad + 1, H2)
+        if j1 <= j0 or i1 <= i0:
+            return
+        height = np.zeros((i1 - i0, j1 - j0), np.float32)
+        for s in segments:
+            _stamp_segment(height, s, i0, j0, pad)
+        if not height.any():
+            return
+        cv2.GaussianBlur(height, (0, 0), sigma_half, dst=height,
+                         borderType=cv2.BORDER_REPLICATE)
+        # slopes dh/du, dh/dv in full-res pixel units (samples are 2 px apart) -> LUT index
+        step = 2.0 * _LUT_MAX_SLOPE / (_LUT_SIZE - 1)
+        scale = 1.0 / (8.0 * 2.0 * step)
+        centre = (_LUT_SIZE - 1) / 2.0
+        gx = cv2.Sobel(height, cv2.CV_32F, 1, 0, ksize=3, scale=scale, delta=centre,
+                       borderType=cv2.BORDER_REPLICATE)
+        gy = cv2.Sobel(height, cv2.CV_32F, 0, 1, ksize=3, scale=scale, delta=centre,
+                       borderType=cv2.BORDER_REPLICATE)
+        maps = cv2.pyrUp(cv2.merge([gx, gy]))
+        ratio = cv2.remap(self._lut, maps, None, cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+        rows = slice(2 * i0, 2 * i1)
+        cols = slice(2 * j0, 2 * j1)
+        shaded = cv2.multiply(self._base_f[rows, cols], ratio)
+        img[rows, cols] = cv2.convertScaleAbs(shaded)
+
+    def _displaced_markers(self, segments: list[_Segment],
+                           friction_n: tuple[float, float]) -> np.ndarray:
+        grid = self._grid
+        if not segments:
+            return grid.copy()
+        g, gel = self.geometry, self.gel
+        s_arr = np.array([[s.u0, s.v0, s.u1, s.v1, s.r0, s.r1, s.d0, s.d1] for s in segments])
+        p0, p1 = s_arr[:, 0:2], s_arr[:, 2:4]
+        e = p1 - p0
+        l2 = np.maximum(np.sum(e * e, axis=1), 1e-12)
+        rel = grid[:, None, :] - p0[None, :, :]  # M x S x 2
+        t = np.clip(np.sum(rel * e[None], axis=2) / l2[None], 0.0, 1.0)
+        foot = p0[None] + t[..., None] * e[None]
+        away = grid[:, None, :] - foot
+        dist = np.linalg.norm(away, axis=2)
+        r = s_arr[None, :, 4] + t * (s_arr[None, :, 5] - s_arr[None, :, 4])
+        d = s_arr[None, :, 6] + t * (s_arr[None, :, 7] - s_arr[None, :, 6])
+        a = np.sqrt(np.maximum(2.0 * r * d - d * d, 0.0))
+        gap = np.where(d > 0, np.maximum(dist - a, 0.0), np.inf)
+        k = np.argmin(gap, axis=1)
+        m = np.arange(len(grid))
+        gap_k, dist_k, a_k, d_k = gap[m, k], dist[m, k], a[m, k], d[m, k]
+        decay_px = gel.shear_decay_m / g.m_per_px
+        fade = np.exp(-0.5 * (gap_k / decay_px) ** 2)
+        shear_px = np.asarray(friction_n) / gel.shear_stiffness_n_per_m / g.m_per_px
+        # dilation: outward from the contact, growing across it, fading outside
+        profile = np.where(dist_k < a_k, dist_k / np.maximum(a_k, 1e-9), fade)
+        outward = away[m, k] / np.maximum(dist_k, 1e-9)[:, None]
+        dil = (gel.dilation_gain * d_k * profile)[:, None] * outward
+        return grid + fade[:, None] * shear_px[None, :] + dil
+
+    def _inside(self, pos: np.ndarray) -> np.ndarray:
+        g = self.geometry
+        return ((pos[:, 0] >= 0) & (pos[:, 0] <= g.width_px - 1)
+                & (pos[:, 1] >= 0) & (pos[:, 1] <= g.height_px - 1))
+
+    def _draw_markers(self, img: np.ndarray, pos: np.ndarray) -> None:
+        shift = 4
+        fixed = np.round(pos * (1 << shift)).astype(np.int64)
+        radius = round(self._marker_radius_px * (1 << shift))
+        for (u, v), inside in zip(fixed, self._inside(pos), strict=True):
+            if inside:  # a marker pushed off the gel's visible area is gone
+                cv2.circle(img, (int(u), int(v)), radius, (28, 26, 30), -1, cv2.LINE_AA,
+                           shift)
+
+    def _add_noise(self, img: np.ndarray, frame_index: int | None) -> None:
+        rng = self._rng if frame_index is None else np.random.default_rng(
+            [self.seed, 0x401, frame_index & 0xFFFFFFFF, (frame_index >> 32) & 0xFFFFFFFF])
+        b, dy, dx = rng.integers(0, [_NOISE_BANK, _NOISE_MARGIN_PX, _NOISE_MARGIN_PX])
+        h, w = img.shape[:2]
+        cv2.add(img, self._noise_pos[b, dy:dy + h, dx:dx + w], dst=img)
+        cv2.subtract(img, self._noise_neg[b, dy:dy + h, dx:dx + w], dst=img)
+
+    # ------------------------------------------------------------------ precomputation
+
+    def _make_background(self) -> np.ndarray:
+        """Lit, vignetted, textured gel with no contact, float32 RGB."""
+        g = self.geometry
+        v, u = np.mgrid[0:g.height_px, 0:g.width_px].astype(np.float32)
+        cu, cv = (g.width_px - 1) / 2.0, (g.height_px - 1) / 2.0
+        half_diag = math.hypot(cu, cv)
+        xn, yn = (u - cu) / half_diag, (v - cv) / half_diag
+        base = np.empty((g.height_px, g.width_px, 3), np.float32)
+        level = (150.0, 135.0, 160.0)
+        for c, az in enumerate(np.radians(_LIGHT_AZIMUTH_DEG)):
+            # each LED sits at the pad's rim: brighter on its side
+            toward = xn * math.cos(az) + yn * math.sin(az)
+            base[..., c] = level[c] * (1.0 + 0.22 * toward + 0.05 * toward ** 2)
+        vignette = 1.0 - 0.28 * (xn ** 2 + yn ** 2) ** 1.3
+        texture = self._rng.standard_normal((g.height_px // 8, g.width_px // 8))
+        texture = cv2.resize(texture.astype(np.float32), (g.width_px, g.height_px),
+                             interpolation=cv2.INTER_CUBIC)
+        base *= (vignette * (1.0 + 0.015 * texture))[..., None]
+        return base
+
+    def _make_shading_lut(self) -> np.ndarray:
+        """Colour ratio (contact / flat) as a function of the surface slopes, S x S x 3."""
+        s = np.linspace(-_LUT_MAX_SLOPE, _LUT_MAX_SLOPE, _LUT_SIZE)
+        gy, gx = np.meshgrid(s, s, indexing="ij")  # rows: dh/dv, columns: dh/du
+
+        def channels(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+            n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
+            n /= np.linalg.norm(n, axis=-1, keepdims=True)
+            view = np.array([0.0, 0.0, 1.0])
+            light = []
+            for az in np.radians(_LIGHT_AZIMUTH_DEG):
+                el = math.radians(_LIGHT_ELEVATION_DEG)
+                ldir = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az),
+                                 math.sin(el)])
+                half = _unit(ldir + view)
+                lam = np.maximum(n @ ldir, 0.0)
+                spec = np.maximum(n @ half, 0.0) ** 24
+                light.append(0.18 + 0.82 * lam + 0.35 * spec)
+            light = np.stack(light, axis=-1)
+            return light @ _CROSSTALK.T
+
+        ratio = channels(gx, gy) / channels(np.zeros(1), np.zeros(1))
+        # the camera's tone curve, and a little darkening of steep walls (gel scattering)
+        steep = 1.0 / (1.0 + 0.08 * (gx ** 2 + gy ** 2))
+        ratio = ratio ** 0.8 * steep[..., None]
+        return np.ascontiguousarray(ratio.astype(np.float32))
+
+    def _make_marker_grid(self) -> np.ndarray:
+        rows, cols = self.markers
+        g = self.geometry
+        if not rows or not cols:
+            self._marker_radius_px = 0.0
+            return np.zeros((0, 2))
+        su, sv = g.width_px / cols, g.height_px / rows
+        self._marker_radius_px = float(np.clip(0.15 * min(su, sv), 2.5, 6.0))
+        vv, uu = np.mgrid[0:rows, 0:cols]
+        return np.stack([(uu.ravel() + 0.5) * su - 0.5, (vv.ravel() + 0.5) * sv - 0.5], axis=1)
+
+    def _make_noise_bank(self) -> tuple[np.ndarray, np.ndarray]:
+        g = self.geometry
+        shape = (_NOISE_BANK, g.height_px + _NOISE_MARGIN_PX, g.width_px + _NOISE_MARGIN_PX, 3)
+        if self.noise_sigma <= 0:
+            return np.zeros((0, *shape[1:]), np.uint8), np.zeros((0, *shape[1:]), np.uint8)
+        noise = np.rint(self._rng.standard_normal(shape, np.float32) * self.noise_sigma)
+        noise = np.clip(noise, -255, 255)
+        return (np.maximum(noise, 0).astype(np.uint8), np.maximum(-noise, 0).astype(np.uint8))
+
+
+_LIGHT_AZIMUTH_DEG = (90.0, 210.0, 330.0)
+"""Azimuths of the red, green and blue lights in the image plane (from +u toward +v)."""
+_LIGHT_ELEVATION_DEG = 35.0
+_CROSSTALK = np.array([[1.0, 0.12, 0.08], [0.10, 1.0, 0.14], [0.09, 0.11, 1.0]])
+"""How much of each light (columns) each camera channel (rows) sees."""
+
+
+def _stamp_segment(height: np.ndarray, s: _Segment, i0: int, j0: int, pad: int) -> None:
+    """Max the indentation of one segment into a half-resolution height window (px units)."""
+    r = max(s.r0, s.r1)
+    ja = max(math.floor((min(s.u0, s.u1) - r) / 2) - j0, 0)
+    jb = min(math.ceil((max(s.u0, s.u1) + r) / 2) + 1 - j0, height.shape[1])
+    ia = max(math.floor((min(s.v0, s.v1) - r) / 2) - i0, 0)
+    ib = min(math.ceil((max(s.v0, s.v1) + r) / 2) + 1 - i0, height.shape[0])
+    if jb <= ja or ib <= ia:
+        return
+    du = (np.arange(ja, jb, dtype=np.float32) + j0) * 2.0 - np.float32(s.u0)
+    dv = (np.arange(ia, ib, dtype=np.float32) + i0) * 2.0 - np.float32(s.v0)
+    du, dv = du[None, :], dv[:, None]
+    eu, ev = s.u1 - s.u0, s.v1 - s.v0
+    l2 = eu * eu + ev * ev
+    if l2 > 1e-9:
+        t = np.clip((du * np.float32(eu / l2)) + (dv * np.float32(ev / l2)), 0.0, 1.0)
+        su = du - t * np.float32(eu)
+        sv = dv - t * np.float32(ev)
+        s2 = su * su + sv * sv
+    else:
+        t = None
+        s2 = du * du + dv * dv
+    if t is not None and (s.r0 != s.r1 or s.d0 != s.d1):
+        rr = s.r0 + t * np.float32(s.r1 - s.r0)
+        dd = s.d0 + t * np.float32(s.d1 - s.d0)
+        h = dd - rr + np.sqrt(np.maximum(rr * rr - s2, 0.0))
+    else:
+        h = np.float32(s.d0 - s.r0) + np.sqrt(np.maximum(np.float32(s.r0 * s.r0) - s2, 0.0))
+    win = height[ia:ib, ja:jb]
+    np.maximum(win, h, out=win)
+
+
+def _resample(pts: np.ndarray, radius: np.ndarray, step_m: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``step_m`` along a polyline (the original vertices kept)."""
+    if len(pts) < 2:
+        return pts, radius
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return pts[:1], radius[:1]
+    q = np.union1d(np.arange(0.0, s[-1], step_m), s)
+    return (np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1),
+            np.interp(q, s, radius))
+
+
+def _simplify(uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray,
+              tol_px: float = 0.15) -> np.ndarray:
+    """Indices of the vertices to keep: Douglas-Peucker per run of constant radius and depth.
+
+    Fewer, longer segments make the height map cheaper; a vertex where the radius or depth
+    changes is always kept.
+    """
+    n = len(uv)
+    if n <= 2:
+        return np.arange(n)
+    change = np.flatnonzero((np.abs(np.diff(r_px)) > 1e-6) | (np.abs(np.diff(d_px)) > 1e-6))
+    breaks = sorted({0, n - 1, *change.tolist(), *(change + 1).tolist()})
+    keep: list[int] = []
+    for a, b in itertools.pairwise(breaks):
+        if b - a < 2:
+            keep.extend([a, b])
+            continue
+        run = uv[a:b + 1].astype(np.float32).reshape(-1, 1, 2)
+        approx = cv2.approxPolyDP(run, tol_px, False).reshape(-1, 2)
+        # approxPolyDP returns points, not indices: find them in the run (they are a subset)
+        idx = [a + int(np.argmin(np.sum((uv[a:b + 1] - p) ** 2, axis=1))) for p in approx]
+        keep.extend(idx)
+    return np.unique(np.asarray(keep))
+
+
+class SimTactileSensor(TactileSensor):
+    """A simulated GelSight fingertip producing frames on the sim clock.
+
+    Frames are captured at multiples of ``1 / rate_hz`` on the clock and rendered lazily: a
+    :meth:`read` renders only when a new capture instant has passed since the last frame.
+    With ``latency_s > 0`` the frame returned at time ``t`` is the one captured at
+    ``t - latency_s``; the contact at capture instants is then recorded by :meth:`poll`,
+    which the backend calls after each physics step (without polls the contact at read time
+    is used). Before the first frame is available :meth:`read` returns the reference image
+    with ``seq = -1``. A capture is lost with probability ``drop_probability`` (seeded per
+    capture index); :meth:`read` then keeps returning the previous frame. ``seq`` is the
+    capture index, so skipped or lost frames show as gaps.
+
+    Args:
+        name: the sensor's name (``"moving"``, ``"fixed"``).
+        contact_fn: returns the true contact on this pad now.
+        clock: the sim clock.
+        geometry: image size and scale.
+        rate_hz: capture rate on the sim clock.
+        seed: seeds the renderer and the drops.
+        markers: marker grid ``(rows, cols)``.
+        latency_s: delay from capture to availability.
+        drop_probability: chance that a capture is lost, in ``[0, 1)``.
+        extra_noise_sigma: noise added (in quadrature) to the default sensor noise.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        contact_fn: Callable[[], PadContact],
+        clock: Clock,
+        geometry: SensorGeometry = _DEFAULT_GEOMETRY,
+        rate_hz: float = 30.0,
+        seed: int = 0,
+        markers: tuple[int, int] = (7, 9),
+        latency_s: float = 0.0,
+        drop_probability: float = 0.0,
+        extra_noise_sigma: float = 0.0,
+    ):
+        super().__init__(name, geometry)
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"tactile sensor '{name}': rate_hz must be > 0, got {rate_hz}")
+        if not (math.isfinite(latency_s) and latency_s >= 0):
+            raise ValueError(f"tactile sensor '{name}': latency_s must be >= 0, got {latency_s}")
+        if not 0.0 <= drop_probability < 1.0:
+            raise ValueError(f"tactile sensor '{name}': drop_probability must be in [0, 1), "
+                             f"got {drop_probability}")
+        if not extra_noise_sigma >= 0:
+            raise ValueError(f"tactile sensor '{name}': extra_noise_sigma must be >= 0, "
+                             f"got {extra_noise_sigma}")
+        self.contact_fn = contact_fn
+        self.clock = clock
+        self.rate_hz = float(rate_hz)
+        self.latency_s = float(latency_s)
+        self.drop_probability = float(drop_probability)
+        self.seed = int(seed)
+        self.renderer = GelSightRenderer(geometry, markers, seed,
+                                         noise_sigma=math.hypot(7.0, extra_noise_sigma))
+        self.frames_rendered = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget frames and recorded contacts (the clock restarted)."""
+        self._frame: TactileFrame | None = None
+        self._last_k = -1
+        self._history: deque[tuple[int, PadContact]] = deque()
+
+    def _index(self, t: float) -> int:
+        # the small epsilon keeps t = k / rate (computed in floating point) inside frame k
+        return math.floor(t * self.rate_hz + 1e-6)
+
+    def poll(self) -> None:
+        """Record the contact at a capture instant that has just passed (for latency)."""
+        if self.latency_s <= 0:
+            return
+        k = self._index(self.clock.now())
+        if self._history and k < self._history[-1][0]:
+            self.reset()
+        if not self._history or self._history[-1][0] < k:
+            self._history.append((k, self.contact_fn()))
+            oldest = self._index(self.clock.now() - self.latency_s) - 1
+            while len(self._history) > 1 and self._history[1][0] <= oldest:
+                self._history.popleft()
+
+    def _dropped(self, k: int) -> bool:
+        if self.drop_probability <= 0:
+            return False
+        return bool(np.random.default_rng([self.seed, 0xD0, k]).random()
+                    < self.drop_probability)
+
+    def _contact_at(self, k: int) -> PadContact:
+        if self.latency_s > 0:
+            best = None
+            for kk, contact in self._history:
+                if kk <= k:
+                    best = contact
+            if best is not None:
+                return best
+        return self.contact_fn()
+
+    def read(self) -> TactileFrame:
+        """The latest frame available on the clock (see the class notes)."""
+        k = self._index(self.clock.now() - self.latency_s)
+        if k < self._last_k:
+            self.reset()  # the clock went back: a new episode
+        if k < 0:
+            return TactileFrame(self.renderer.reference(), 0.0, -1, self.name)
+        if k > self._last_k:
+            for cand in range(k, max(self._last_k, k - 1000), -1):
+                if not self._dropped(cand):
+                    image = self.renderer.render(self._contact_at(cand), frame_index=cand)
+                    self.frames_rendered += 1
+                    self._frame = TactileFrame(image, cand / self.rate_hz, cand, self.name)
+                    break
+            self._last_k = k
+        if self._frame is None:  # every capture so far was lost
+            return TactileFrame(self.renderer.reference(), 0.0, -1, self.name)
+        return self._frame
+
+    def reference(self) -> TactileFrame:
+        """The no-contact frame (mean of several captures, as a user records it)."""
+        return TactileFrame(self.renderer.reference(), 0.0, -1, self.name)
