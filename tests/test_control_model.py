@@ -1,0 +1,149 @@
+"""Fitting x_dot = A x + B u, LQR design and the model file."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from cabletree.control.model import (
+    CableModel,
+    design_lqr,
+    fit_linear_model,
+)
+from cabletree.errors import ConfigError
+
+# A plausible cable-gripper model: y and theta coupled, alpha slow and open-loop unstable.
+A_TRUE = np.array([[-0.4, 0.010, 0.0],
+                   [-6.0, -0.9, 0.5],
+                   [0.5, 0.0, 0.08]])
+B_TRUE = np.array([[0.012], [0.6], [0.06]])
+DT = 1.0 / 30.0
+
+
+def synthetic(n_traj=6, n_per=350, noise=(2e-5, 2e-3, 2e-4), seed=1, sub=4):
+    """Trajectories of the true model under a noisy P-like law, with estimate noise.
+
+    Like ``cabletree collect``: the law runs ``sub`` times per logged sample (the arm rate is
+    above the tactile rate) and the logged phi is the mean input over the sample interval.
+    """
+    rng = np.random.default_rng(seed)
+    h = DT / sub
+    # Exact zero-order-hold discretisation of the true model over one control period.
+    m = expm(np.block([[A_TRUE, B_TRUE], [np.zeros((1, 4))]]) * h)
+    ad, bd = m[:3, :3], m[:3, 3:]
+    xs, us, ts = [], [], []
+    for t in range(n_traj):
+        x = rng.uniform([-0.004, -0.3, -0.1], [0.004, 0.3, 0.1])
+        for _ in range(n_per):
+            xs.append(x + rng.normal(0.0, noise))
+            ts.append(t)
+            applied = []
+            for _ in range(sub):
+                u = float(np.clip(-20.0 * x[0] - 0.5 * x[1] - 2.0 * x[2]
+                                  + rng.uniform(-0.4, 0.4), -1.0, 1.0))
+                applied.append(u)
+                x = ad @ x + bd[:, 0] * u
+            us.append(float(np.mean(applied)))
+    return np.array(xs), np.array(us), np.array(ts)
+
+
+@pytest.fixture(scope="module")
+def fit():
+    x, u, t = synthetic()
+    return fit_linear_model(x, u, t, DT, seed=0)
+
+
+def test_fit_recovers_the_true_model(fit):
+    np.testing.assert_allclose(fit.A, A_TRUE, atol=0.08 * np.abs(A_TRUE).max())
+    np.testing.assert_allclose(fit.B, B_TRUE, rtol=0.1, atol=1e-3)
+    for name in ("y", "theta", "alpha"):
+        assert fit.r2[name] > 0.8, (name, fit.r2)
+
+
+def test_split_by_trajectory_is_disjoint_and_about_20_percent(fit):
+    assert not set(fit.train_trajectories) & set(fit.val_trajectories)
+    assert 0.1 < fit.n_val / (fit.n_train + fit.n_val) < 0.3
+    assert fit.split == "trajectory"
+
+
+def test_block_split_and_central_differences_also_work():
+    x, u, t = synthetic(n_traj=2, noise=(0.0, 0.0, 0.0))
+    res = fit_linear_model(x, u, t, DT, split="block", derivative="central")
+    # Noise-free data: central differences are accurate to O(dt^2).
+    np.testing.assert_allclose(res.A, A_TRUE, atol=0.05 * np.abs(A_TRUE).max())
+    assert min(res.r2.values()) > 0.95
+
+
+def test_noise_without_smoothing_hurts_the_fit():
+    # The reason for the Savitzky-Golay default: raw differences of noisy estimates.
+    x, u, t = synthetic(noise=(1e-4, 1e-2, 1e-3))
+    smooth = fit_linear_model(x, u, t, DT)
+    raw = fit_linear_model(x, u, t, DT, derivative="central")
+    assert smooth.r2["theta"] > raw.r2["theta"]
+
+
+def test_invalid_samples_split_runs_instead_of_being_differentiated():
+    x, u, t = synthetic(n_traj=3, noise=(0.0, 0.0, 0.0))
+    valid = np.ones(len(x), bool)
+    valid[100:110] = False
+    x = x.copy()
+    x[100:110] = 1e3  # garbage where the estimate was invalid
+    res = fit_linear_model(x, u, t, DT, valid=valid, split="block")
+    assert min(res.r2.values()) > 0.95
+
+
+def test_lqr_stabilises_the_fitted_model(fit):
+    assert np.max(np.linalg.eigvals(A_TRUE).real) > 0  # the open loop is unstable
+    K, eig = design_lqr(fit.A, fit.B)
+    assert K.shape == (1, 3)
+    closed = np.linalg.eigvals(fit.A - fit.B @ K)
+    assert np.all(closed.real < 0)
+    np.testing.assert_allclose(np.sort_complex(closed), np.sort_complex(eig), atol=1e-8)
+    # ... and, being a fit close to the truth, the true plant too.
+    assert np.all(np.linalg.eigvals(A_TRUE - B_TRUE @ K).real < 0)
+
+
+def test_lqr_refuses_an_unstabilisable_model():
+    with pytest.raises(ConfigError, match="stabilisable"):
+        design_lqr(np.eye(3), np.zeros((3, 1)))
+
+
+def test_too_little_data_is_a_user_error():
+    x, u, t = synthetic(n_traj=1, n_per=30)
+    with pytest.raises(ConfigError, match="2 trajectories"):
+        fit_linear_model(x, u, t, DT)
+
+
+def model(fit):
+    K, _ = design_lqr(fit.A, fit.B)
+    return CableModel(A=fit.A, B=fit.B, K=K, Q=np.diag([1.0, 1.0, 0.1]), R=np.array([[0.1]]),
+                      dt_s=DT, cable="usb_nylon",
+                      metadata={"commands": ["cabletree fit data.npz --out m.json"],
+                                "r2": fit.r2})
+
+
+def test_model_file_round_trips(tmp_path, fit):
+    m = model(fit)
+    path = tmp_path / "m.json"
+    m.save(path)
+    back = CableModel.load(path)
+    for name in ("A", "B", "K", "Q", "R"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(m, name))
+    assert back.dt_s == DT and back.cable == "usb_nylon"
+    assert back.metadata["commands"] == ["cabletree fit data.npz --out m.json"]
+    assert back.is_stable()
+
+
+def test_bad_model_files_name_the_problem(tmp_path, fit):
+    path = tmp_path / "m.json"
+    with pytest.raises(ConfigError, match="not found"):
+        CableModel.load(path)
+    path.write_text("{ nope")
+    with pytest.raises(ConfigError, match=r"m\.json:1:3: not valid JSON"):
+        CableModel.load(path)
+    data = model(fit).to_dict()
+    data["K"] = [[1.0, 2.0]]
+    path.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match=r"field 'K'.*1x3"):
+        CableModel.load(path)

@@ -1,0 +1,114 @@
+"""Pose controllers, the phi -> TCP velocity geometry and alpha from measurements."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cabletree.control.pose import (
+    LQRController,
+    OpenLoopController,
+    PController,
+    PoseController,
+    alpha_from_measurements,
+    make_pose_controller,
+    phi_from_velocity,
+    pulling_velocity,
+)
+from cabletree.errors import UnknownNameError
+from cabletree.types import Pose
+
+FIXED = Pose(0.0, 0.0, 0.30)
+angles = st.floats(-1.5, 1.5)
+
+
+def test_open_loop_moves_along_plus_x_whatever_the_state():
+    ctl = OpenLoopController()
+    for state in ([0.0, 0.0, 0.0], [0.004, -0.3, 0.2]):
+        np.testing.assert_array_equal(ctl.command(np.array(state), 0.025),
+                                      [0.025, 0, 0, 0, 0, 0])
+
+
+def test_p_controller_without_noise_is_kp_times_y():
+    ctl = PController(kp_v_per_s=3.0)
+    twist = ctl.command(np.array([0.002, 0.4, -0.1]), 0.025)
+    np.testing.assert_allclose(twist, [0.025, 0.006, 0, 0, 0, 0])
+
+
+def test_p_controller_noise_is_uniform_bounded_and_seeded():
+    a, b, c = (PController(2.0, 0.01, seed=s) for s in (7, 7, 8))
+    state = np.array([0.001, 0.0, 0.0])
+    na = np.array([a.command(state, 0.025)[1] - 0.002 for _ in range(2000)])
+    nb = np.array([b.command(state, 0.025)[1] - 0.002 for _ in range(2000)])
+    nc = np.array([c.command(state, 0.025)[1] - 0.002 for _ in range(2000)])
+    np.testing.assert_array_equal(na, nb)
+    assert not np.allclose(na, nc)
+    assert na.min() >= -0.01 and na.max() <= 0.01
+    assert na.min() < -0.009 and na.max() > 0.009  # spans the interval
+    assert abs(na.mean()) < 0.001
+    a.reset()
+    assert a.command(state, 0.025)[1] - 0.002 == pytest.approx(na[0])
+
+
+def test_lqr_pulls_at_alpha_plus_minus_k_x_at_the_speed():
+    k = np.array([[20.0, 1.5, 0.8]])
+    ctl = LQRController(k)
+    x = np.array([0.002, -0.1, 0.05])
+    phi = -float((k @ x)[0])
+    twist = ctl.command(x, 0.03)
+    assert ctl.last_phi_rad == pytest.approx(phi)
+    assert math.hypot(twist[0], twist[1]) == pytest.approx(0.03)
+    assert math.atan2(twist[1], twist[0]) == pytest.approx(x[2] + phi)
+    np.testing.assert_array_equal(twist[2:], 0.0)
+
+
+def test_lqr_clamps_phi():
+    ctl = LQRController([100.0, 0.0, 0.0], max_phi_rad=0.5)
+    assert ctl.phi(np.array([0.1, 0.0, 0.0])) == pytest.approx(-0.5)
+    assert ctl.phi(np.array([-0.1, 0.0, 0.0])) == pytest.approx(0.5)
+
+
+def test_every_controller_follows_the_protocol():
+    for ctl in (OpenLoopController(), PController(), LQRController([1.0, 1.0, 1.0])):
+        assert isinstance(ctl, PoseController)
+        with pytest.raises(ValueError, match="y, theta, alpha"):
+            ctl.command(np.zeros(2), 0.025)
+
+
+@given(alpha=angles, phi=angles, speed=st.floats(0.001, 0.2))
+def test_velocity_and_phi_are_inverse(alpha, phi, speed):
+    vx, vy = pulling_velocity(alpha, phi, speed)
+    assert math.hypot(vx, vy) == pytest.approx(speed)
+    assert phi_from_velocity(vx, vy, alpha) == pytest.approx(phi, abs=1e-9)
+
+
+def test_positive_phi_turns_the_pull_toward_plus_y():
+    vx, vy = pulling_velocity(0.0, 0.3, 0.02)
+    assert vx > 0 and vy > 0
+
+
+def test_alpha_from_tcp_pose_and_measured_y():
+    assert alpha_from_measurements(Pose(0.3, 0.0, 0.3), 0.0, FIXED) == pytest.approx(0.0)
+    assert alpha_from_measurements(Pose(0.3, 0.02, 0.3), 0.0, FIXED) == pytest.approx(
+        math.atan2(0.02, 0.3))
+    # The measured offset adds to the TCP's y (sensor Y = world +y with identity rotation).
+    assert alpha_from_measurements(Pose(0.3, 0.02, 0.3), -0.005, FIXED) == pytest.approx(
+        math.atan2(0.015, 0.3))
+    # TCP yawed by +90 deg: sensor Y points along world -x.
+    yawed = Pose(0.3, 0.03, 0.3, 0.0, 0.0, math.pi / 2)
+    assert alpha_from_measurements(yawed, 0.01, FIXED) == pytest.approx(math.atan2(0.03, 0.29))
+    # A fixed gripper yawed by 0.1 rad measures alpha from its own axis.
+    fixed_yawed = Pose(0.0, 0.0, 0.3, 0.0, 0.0, 0.1)
+    assert alpha_from_measurements(Pose(0.3, 0.0, 0.3), 0.0, fixed_yawed) == pytest.approx(-0.1)
+
+
+def test_make_pose_controller_by_name():
+    assert isinstance(make_pose_controller("open-loop-regrasp"), OpenLoopController)
+    assert isinstance(make_pose_controller("p", noise_m_s=0.01), PController)
+    assert isinstance(make_pose_controller("lqr", gain=np.ones((1, 3))), LQRController)
+    with pytest.raises(UnknownNameError, match="did you mean 'lqr'"):
+        make_pose_controller("lqrr")
+    with pytest.raises(UnknownNameError, match="needs a model"):
+        make_pose_controller("lqr")
