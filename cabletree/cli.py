@@ -19,7 +19,7 @@ from cabletree.errors import CabletreeError, TreeError
 
 __all__ = ["build_parser", "main"]
 
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("cabletree.control_cli",)
 """Modules that add subcommands, in the order ``--help`` lists them."""
 
 
