@@ -1,0 +1,315 @@
+"""The hardware configuration file (``cabletree run TREE --backend real --hardware FILE``).
+
+A YAML mapping; every error names the file, line and field (see ``examples/hardware.yaml``)::
+
+    arm:            {host, frequency_hz, connect_timeout_s, watchdog_min_hz, stale_data_s}
+    moving_gripper: {port, baudrate, id, zero_offset_ticks, m_per_tick, max_current_ma,
+                     min_width_m, max_width_m, retries}
+    fixed_gripper:  {... as moving_gripper}
+    sensors:        {moving: {source, crop_px, reference_frames, calibration, mm_per_px},
+                     fixed: {...}}
+    limits:         {workspace_min, workspace_max, max_linear_speed_m_s, ...}   (optional)
+    landmarks:      {fixed_gripper: [x, y, z, rx, ry, rz], jack: [...]}          (optional)
+
+Relative paths (calibration files, video files used as a sensor source) are resolved against
+the directory of the configuration file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cabletree.backends.base import ArmLimits, GripperLimits, SafetyLimits
+from cabletree.config import Marks, get_number, get_string, load_mapping
+from cabletree.errors import ConfigError, Location, did_you_mean
+from cabletree.types import Pose
+
+__all__ = ["ArmConfig", "GripperConfig", "HardwareConfig", "SensorConfig", "load_hardware"]
+
+DXL_BAUDRATES = (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000)
+"""Baud rates an XM430 supports."""
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """How to reach the UR arm.
+
+    Args:
+        host: controller address (IP or name).
+        frequency_hz: RTDE rate; None = the controller's (125 Hz CB3, 500 Hz e-series).
+        connect_timeout_s: bound on every connection step.
+        watchdog_min_hz: the control script stops the arm if we fall below this command rate
+            (0 disables the watchdog).
+        stale_data_s: the arm is considered lost if its timestamp does not advance this long.
+    """
+
+    host: str
+    frequency_hz: float | None = None
+    connect_timeout_s: float = 5.0
+    watchdog_min_hz: float = 10.0
+    stale_data_s: float = 0.1
+
+
+@dataclass(frozen=True)
+class GripperConfig:
+    """One Dynamixel XM430 gripper and its width calibration.
+
+    ``goal_position_ticks = zero_offset_ticks + width_m / m_per_tick``.
+
+    Args:
+        port: serial device (``/dev/ttyUSB0``).
+        baudrate: bits per second.
+        id: Dynamixel ID.
+        zero_offset_ticks: servo position (ticks) with the fingers touching.
+        m_per_tick: finger opening per tick; negative when opening decreases the position.
+        limits: width and current limits.
+        retries: extra attempts per transaction after a communication error.
+    """
+
+    port: str
+    baudrate: int = 57600
+    id: int = 1
+    zero_offset_ticks: float = 2048.0
+    m_per_tick: float = 2.5e-5
+    limits: GripperLimits = field(default_factory=GripperLimits)
+    retries: int = 3
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """One GelSight camera.
+
+    Args:
+        source: device index (int), video file path or stream URL.
+        crop_px: border cropped from every side before resizing to 320 x 240.
+        reference_frames: frames averaged into the no-contact reference at start.
+        calibration: calibration file (``cabletree.perception.calibration`` format), or None.
+        mm_per_px: gel size of one output pixel.
+    """
+
+    source: int | str
+    crop_px: int = 0
+    reference_frames: int = 5
+    calibration: str | None = None
+    mm_per_px: float = 0.0634
+
+
+@dataclass(frozen=True)
+class HardwareConfig:
+    """A whole hardware set-up, validated.
+
+    Args:
+        source: the file it was read from.
+        arm, moving_gripper, fixed_gripper: the parts.
+        sensors: sensor name -> camera.
+        limits: the safety limits.
+        landmarks: calibrated fixture poses (``fixed_gripper``, ``jack``).
+    """
+
+    source: str
+    arm: ArmConfig
+    moving_gripper: GripperConfig
+    fixed_gripper: GripperConfig
+    sensors: dict[str, SensorConfig]
+    limits: SafetyLimits
+    landmarks: dict[str, Pose] = field(default_factory=dict)
+
+
+class _Reader:
+    """Field access on one loaded file, with located errors."""
+
+    def __init__(self, path: str, data: dict[str, Any], marks: Marks):
+        self.src, self.data, self.marks = path, data, marks
+        self.base = Path(path).resolve().parent
+
+    def where(self, dotted: str) -> Location:
+        return self.marks.get(dotted) or Location(self.src)
+
+    def section(self, key: str, parent: dict[str, Any] | None = None, prefix: str = "",
+                required: bool = True, allowed: tuple[str, ...] = ()) -> dict[str, Any]:
+        parent = self.data if parent is None else parent
+        dotted = f"{prefix}.{key}" if prefix else key
+        value = parent.get(key)
+        if value is None:
+            if required:
+                raise ConfigError("missing (required section)", self.where(prefix or key)
+                                  if prefix else Location(self.src), dotted)
+            return {}
+        if not isinstance(value, dict):
+            raise ConfigError(f"expected a mapping, got {type(value).__name__}",
+                              self.where(dotted), dotted)
+        if allowed:
+            self.no_unknown(value, dotted, allowed)
+        return value
+
+    def no_unknown(self, mapping: dict[str, Any], prefix: str, allowed: tuple[str, ...]) -> None:
+        for key in mapping:
+            if key not in allowed:
+                dotted = f"{prefix}.{key}" if prefix else str(key)
+                raise ConfigError(f"unknown field{did_you_mean(str(key), allowed)}; expected one "
+                                  f"of {', '.join(allowed)}", self.where(dotted), dotted)
+
+    def number(self, m: dict[str, Any], key: str, prefix: str, **kw: Any) -> float:
+        return get_number(m, key, source=self.src, marks=self.marks, prefix=prefix, **kw)
+
+    def integer(self, m: dict[str, Any], key: str, prefix: str, **kw: Any) -> int:
+        value = self.number(m, key, prefix, **kw)
+        if value != int(value):
+            dotted = f"{prefix}.{key}"
+            raise ConfigError(f"must be an integer, got {value:g}", self.where(dotted), dotted)
+        return int(value)
+
+    def string(self, m: dict[str, Any], key: str, prefix: str, **kw: Any) -> str:
+        return get_string(m, key, source=self.src, marks=self.marks, prefix=prefix, **kw)
+
+    def vector(self, m: dict[str, Any], key: str, prefix: str, n: int,
+               default: tuple[float, ...] | None = None) -> tuple[float, ...]:
+        dotted = f"{prefix}.{key}" if prefix else key
+        value = m.get(key)
+        if value is None:
+            if default is not None:
+                return default
+            raise ConfigError(f"missing (required list of {n} numbers)", self.where(prefix),
+                              dotted)
+        ok = (isinstance(value, list) and len(value) == n
+              and all(isinstance(v, int | float) and not isinstance(v, bool)
+                      and math.isfinite(v) for v in value))
+        if not ok:
+            raise ConfigError(f"expected a list of {n} finite numbers, got {value!r}",
+                              self.where(dotted), dotted)
+        return tuple(float(v) for v in value)
+
+    def path(self, value: str) -> str:
+        p = Path(value).expanduser()
+        return str(p if p.is_absolute() else self.base / p)
+
+
+_ARM_KEYS = ("host", "frequency_hz", "connect_timeout_s", "watchdog_min_hz", "stale_data_s")
+_GRIPPER_KEYS = ("port", "baudrate", "id", "zero_offset_ticks", "m_per_tick", "max_current_ma",
+                 "min_width_m", "max_width_m", "retries")
+_SENSOR_KEYS = ("source", "crop_px", "reference_frames", "calibration", "mm_per_px")
+_LIMIT_KEYS = ("workspace_min", "workspace_max", "max_linear_speed_m_s",
+               "max_angular_speed_rad_s", "max_linear_accel_m_s2", "max_angular_accel_rad_s2")
+_TOP_KEYS = ("arm", "moving_gripper", "fixed_gripper", "sensors", "limits", "landmarks")
+
+
+def _arm(r: _Reader) -> ArmConfig:
+    m = r.section("arm", allowed=_ARM_KEYS)
+    freq = None
+    if m.get("frequency_hz") is not None:
+        freq = r.number(m, "frequency_hz", "arm", minimum=1.0, maximum=1000.0)
+    return ArmConfig(
+        host=r.string(m, "host", "arm"),
+        frequency_hz=freq,
+        connect_timeout_s=r.number(m, "connect_timeout_s", "arm", default=5.0, positive=True,
+                                   maximum=60.0),
+        watchdog_min_hz=r.number(m, "watchdog_min_hz", "arm", default=10.0, minimum=0.0),
+        stale_data_s=r.number(m, "stale_data_s", "arm", default=0.1, positive=True),
+    )
+
+
+def _gripper(r: _Reader, key: str) -> GripperConfig:
+    m = r.section(key, allowed=_GRIPPER_KEYS)
+    baud = r.integer(m, "baudrate", key, default=57600)
+    if baud not in DXL_BAUDRATES:
+        raise ConfigError(f"an XM430 supports {', '.join(map(str, DXL_BAUDRATES))}; got {baud}",
+                          r.where(f"{key}.baudrate"), f"{key}.baudrate")
+    m_per_tick = r.number(m, "m_per_tick", key, default=2.5e-5)
+    if m_per_tick == 0:
+        raise ConfigError("must not be 0", r.where(f"{key}.m_per_tick"), f"{key}.m_per_tick")
+    try:
+        limits = GripperLimits(
+            min_width_m=r.number(m, "min_width_m", key, default=0.0, minimum=0.0),
+            max_width_m=r.number(m, "max_width_m", key, default=0.1, positive=True),
+            max_current_ma=r.number(m, "max_current_ma", key, default=600.0, positive=True,
+                                    maximum=2300.0))
+    except ValueError as exc:
+        raise ConfigError(str(exc), r.where(key), key) from None
+    return GripperConfig(
+        port=r.string(m, "port", key),
+        baudrate=baud,
+        id=r.integer(m, "id", key, default=1, minimum=0, maximum=252),
+        zero_offset_ticks=r.number(m, "zero_offset_ticks", key, default=2048.0, minimum=0.0,
+                                   maximum=4095.0 * 256),
+        m_per_tick=m_per_tick,
+        limits=limits,
+        retries=r.integer(m, "retries", key, default=3, minimum=0, maximum=20),
+    )
+
+
+def _sensors(r: _Reader) -> dict[str, SensorConfig]:
+    m = r.section("sensors", allowed=("moving", "fixed"))
+    out: dict[str, SensorConfig] = {}
+    for name in m:
+        prefix = f"sensors.{name}"
+        s = r.section(name, m, "sensors", allowed=_SENSOR_KEYS)
+        raw = s.get("source")
+        if isinstance(raw, bool) or raw is None:
+            raise ConfigError("missing (a device index, a video file or a stream URL)",
+                              r.where(prefix), f"{prefix}.source")
+        if isinstance(raw, int):
+            if raw < 0:
+                raise ConfigError(f"device index must be >= 0, got {raw}",
+                                  r.where(f"{prefix}.source"), f"{prefix}.source")
+            source: int | str = raw
+        elif isinstance(raw, str) and raw.strip():
+            source = raw if "://" in raw else r.path(raw)
+        else:
+            raise ConfigError(f"expected a device index, a file or a URL, got {raw!r}",
+                              r.where(f"{prefix}.source"), f"{prefix}.source")
+        calibration = None
+        if s.get("calibration") is not None:
+            calibration = r.path(r.string(s, "calibration", prefix))
+        out[name] = SensorConfig(
+            source=source,
+            crop_px=r.integer(s, "crop_px", prefix, default=0, minimum=0, maximum=1000),
+            reference_frames=r.integer(s, "reference_frames", prefix, default=5, minimum=1,
+                                       maximum=500),
+            calibration=calibration,
+            mm_per_px=r.number(s, "mm_per_px", prefix, default=0.0634, positive=True),
+        )
+    return out
+
+
+def _limits(r: _Reader, moving: GripperConfig, fixed: GripperConfig) -> SafetyLimits:
+    m = r.section("limits", required=False, allowed=_LIMIT_KEYS)
+    d = ArmLimits()
+    try:
+        arm = ArmLimits(
+            workspace_min=r.vector(m, "workspace_min", "limits", 3, d.workspace_min),
+            workspace_max=r.vector(m, "workspace_max", "limits", 3, d.workspace_max),
+            **{k: r.number(m, k, "limits", default=getattr(d, k), positive=True)
+               for k in _LIMIT_KEYS[2:]})
+    except ValueError as exc:
+        raise ConfigError(str(exc), r.where("limits"), "limits") from None
+    return SafetyLimits(arm=arm, moving_gripper=moving.limits, fixed_gripper=fixed.limits)
+
+
+def load_hardware(path: str | Path) -> HardwareConfig:
+    """Load and validate a hardware configuration file.
+
+    Args:
+        path: the YAML file.
+
+    Returns:
+        The validated configuration.
+
+    Raises:
+        ConfigError: the file is missing or invalid; the message names file, line and field.
+    """
+    src = str(path)
+    data, marks = load_mapping(path, what="hardware file")
+    r = _Reader(src, data, marks)
+    r.no_unknown(data, "", _TOP_KEYS)
+    moving, fixed = _gripper(r, "moving_gripper"), _gripper(r, "fixed_gripper")
+    if (moving.port, moving.id) == (fixed.port, fixed.id):
+        raise ConfigError(f"both grippers are Dynamixel id {fixed.id} on {fixed.port}",
+                          r.where("fixed_gripper.id"), "fixed_gripper.id")
+    lm = r.section("landmarks", required=False, allowed=("fixed_gripper", "jack"))
+    landmarks = {k: Pose(*r.vector(lm, k, "landmarks", 6)) for k in lm}
+    return HardwareConfig(source=src, arm=_arm(r), moving_gripper=moving, fixed_gripper=fixed,
+                          sensors=_sensors(r), limits=_limits(r, moving, fixed),
+                          landmarks=landmarks)

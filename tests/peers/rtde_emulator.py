@@ -1,0 +1,691 @@
+"""A Universal Robots controller emulator for testing the real ur_rtde client on loopback.
+
+It speaks the three protocols ``ur_rtde`` uses when it connects:
+
+- **Dashboard server** (port 29999): line based; a welcome line, then one answer per request
+  (``PolyscopeVersion``, ``is in remote control``, ``running``, ``stop``, ``robotmode``, ...).
+- **Secondary/script port** (port 30003): receives the URScript control program the client
+  uploads; once it has arrived the "program" runs.
+- **RTDE** (port 30004): big-endian packets ``uint16 size | uint8 type | payload``; protocol
+  version, controller version, output/input recipe setup, start/pause and data packages.
+
+The running "program" behaves like ur_rtde's control script: it reads the command from
+``input_int_register_0`` (arguments in ``input_double_register_*``), answers through
+``output_int_register_0`` (1 = ready for a command, 2 = done with it) and moves a simulated TCP:
+speedL ramps the TCP twist toward the target at the given acceleration and integrates it,
+servoL tracks a target pose, moveL moves in a straight line at the given speed and reports
+"done" when there. ``rtde_set_watchdog`` is honoured: without fresh input data within the
+period the program is stopped and the arm halts.
+
+Fault switches come over a small JSON-lines control socket (its port is printed on stdout as
+``READY <port>``): ``protective_stop``, ``emergency_stop``, ``clear``, ``freeze`` (keep the
+sockets open but stop time and data), ``drop`` (close every client connection, keep listening),
+``die`` (exit at once), ``state`` (JSON snapshot incl. a log of motion commands).
+
+Run as ``python rtde_emulator.py --host 127.0.0.X``. It listens on loopback only, and exits by
+itself after ``--lifetime-s`` seconds or when its parent process disappears.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import struct
+import sys
+import threading
+import time
+
+RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT = 30004, 29999, 30003
+
+# RTDE packet types (ASCII letters).
+REQUEST_PROTOCOL_VERSION = ord("V")
+GET_URCONTROL_VERSION = ord("v")
+TEXT_MESSAGE = ord("M")
+DATA_PACKAGE = ord("U")
+SETUP_OUTPUTS = ord("O")
+SETUP_INPUTS = ord("I")
+START = ord("S")
+PAUSE = ord("P")
+
+# ur_rtde control-script command ids and answers.
+CMD_NONE, CMD_MOVEL, CMD_SPEEDL, CMD_SPEED_STOP, CMD_SERVO_STOP = 0, 3, 10, 15, 16
+CMD_SERVOL, CMD_PROTECTIVE_STOP, CMD_STOPL, CMD_SET_WATCHDOG = 24, 31, 33, 35
+CMD_WATCHDOG, CMD_STOP_SCRIPT = 99, 255
+REALTIME_CMDS = {6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71, 99}
+READY, DONE = 1, 2
+
+# Safety status bits and modes as the UR controller reports them.
+BIT_NORMAL, BIT_PROTECTIVE, BIT_EMERGENCY = 0, 2, 7
+SAFETY_NORMAL, SAFETY_PROTECTIVE, SAFETY_ROBOT_EMERGENCY = 1, 3, 7
+ROBOT_MODE_RUNNING = 7
+
+_FMT = {"DOUBLE": "d", "UINT64": "Q", "UINT32": "I", "INT32": "i", "UINT8": "B", "BOOL": "?",
+        "VECTOR3D": "3d", "VECTOR6D": "6d", "VECTOR6INT32": "6i", "VECTOR6UINT32": "6I"}
+
+
+def _output_type(name: str) -> str:
+    """The RTDE type of an output variable, or NOT_FOUND."""
+    vec6 = {"target_q", "target_qd", "target_qdd", "target_current", "target_moment", "actual_q",
+            "actual_qd", "actual_current", "joint_control_output", "actual_TCP_pose",
+            "actual_TCP_speed", "actual_TCP_force", "target_TCP_pose", "target_TCP_speed",
+            "joint_temperatures", "actual_joint_voltage", "payload_inertia", "ft_raw_wrench",
+            "actual_current_window", "actual_current_as_torque", "target_current_window",
+            "joint_position_deviation_ratio_vec"}
+    vec3 = {"actual_tool_accelerometer", "elbow_position", "elbow_velocity", "payload_cog"}
+    doubles = {"timestamp", "actual_execution_time", "speed_scaling", "target_speed_fraction",
+               "actual_momentum", "actual_main_voltage", "actual_robot_voltage",
+               "actual_robot_current", "standard_analog_input0", "standard_analog_input1",
+               "standard_analog_output0", "standard_analog_output1", "io_current",
+               "tool_analog_input0", "tool_analog_input1", "tool_output_current",
+               "tool_temperature", "tcp_force_scalar", "payload", "speed_scaling_combined",
+               "joint_position_deviation_ratio", "collision_detection_ratio"}
+    uint32 = {"robot_status_bits", "safety_status_bits", "runtime_state", "analog_io_types",
+              "tool_mode", "tool_analog_input_types", "output_bit_registers0_to_31",
+              "output_bit_registers32_to_63", "input_bit_registers0_to_31",
+              "input_bit_registers32_to_63", "euromap67_input_bits",
+              "euromap67_output_bits", "script_control_line"}
+    int32 = {"robot_mode", "safety_mode", "safety_status", "tool_output_voltage"}
+    if name in vec6:
+        return "VECTOR6D"
+    if name in vec3:
+        return "VECTOR3D"
+    if name in doubles or name.startswith(("output_double_register_", "input_double_register_")):
+        return "DOUBLE"
+    if name in uint32:
+        return "UINT32"
+    if name in int32 or name.startswith(("output_int_register_", "input_int_register_")):
+        return "INT32"
+    if name in {"actual_digital_input_bits", "actual_digital_output_bits"}:
+        return "UINT64"
+    if name == "joint_mode":
+        return "VECTOR6INT32"
+    if name.startswith(("output_bit_register_", "input_bit_register_")):
+        return "BOOL"
+    return "NOT_FOUND"
+
+
+def _input_type(name: str) -> str:
+    """The RTDE type of an input variable, or NOT_FOUND."""
+    if name.startswith("input_int_register_"):
+        return "INT32"
+    if name.startswith("input_double_register_"):
+        return "DOUBLE"
+    if name.startswith("input_bit_register_"):
+        return "BOOL"
+    if name in {"speed_slider_mask", "input_bit_registers0_to_31", "input_bit_registers32_to_63"}:
+        return "UINT32"
+    if name in {"speed_slider_fraction", "standard_analog_output_0", "standard_analog_output_1"}:
+        return "DOUBLE"
+    if name in {"standard_digital_output_mask", "standard_digital_output",
+                "configurable_digital_output_mask", "configurable_digital_output",
+                "tool_digital_output_mask", "tool_digital_output", "standard_analog_output_mask",
+                "standard_analog_output_type"}:
+        return "UINT8"
+    if name == "external_force_torque":
+        return "VECTOR6D"
+    return "NOT_FOUND"
+
+
+class Robot:
+    """The emulated controller's state and the control script's behaviour (one lock)."""
+
+    def __init__(self, pose: list[float], major: int, minor: int):
+        self.lock = threading.RLock()
+        self.t0 = time.monotonic()
+        self.sim_time = 0.0
+        self.major, self.minor = major, minor
+        self.pose = list(pose)
+        self.twist = [0.0] * 6
+        self.mode = "idle"  # idle | speed | servo | move | brake
+        self.speed_target = [0.0] * 6
+        self.accel = 0.5
+        self.servo_target = list(pose)
+        self.move_target = list(pose)
+        self.move_speed = 0.1
+        self.program_running = False
+        self.executing = False
+        self.inputs: dict[str, float | int] = {}
+        self.outputs: dict[str, float | int] = {"output_int_register_0": 0}
+        self.protective = False
+        self.emergency = False
+        self.frozen = False
+        self.watchdog_period_s = 0.0
+        self.last_input_time = time.monotonic()
+        self.log: list[dict] = []  # motion commands received, in order
+        self.events: list[str] = []
+
+    # -------------------------------------------------------------- reported state
+
+    def safety_bits(self) -> int:
+        if self.emergency:
+            return (1 << BIT_EMERGENCY) | (1 << 6)
+        if self.protective:
+            return 1 << BIT_PROTECTIVE
+        return 1 << BIT_NORMAL
+
+    def value(self, name: str):
+        if name == "timestamp":
+            return self.sim_time
+        if name in ("actual_TCP_pose", "target_TCP_pose"):
+            return tuple(self.pose)
+        if name in ("actual_TCP_speed", "target_TCP_speed"):
+            return tuple(self.twist)
+        if name == "robot_mode":
+            return ROBOT_MODE_RUNNING
+        if name == "safety_mode":
+            if self.emergency:
+                return SAFETY_ROBOT_EMERGENCY
+            return SAFETY_PROTECTIVE if self.protective else SAFETY_NORMAL
+        if name == "safety_status_bits":
+            return self.safety_bits()
+        if name == "robot_status_bits":
+            # bit 0 power on, bit 1 program running
+            return 1 | (2 if self.program_running and not self.protective else 0)
+        if name == "runtime_state":
+            return 2 if self.program_running else 1  # 2 = PLAYING, 1 = STOPPED
+        if name == "speed_scaling" or name == "target_speed_fraction":
+            return 1.0
+        if name in self.outputs:
+            return self.outputs[name]
+        if name in self.inputs:
+            return self.inputs[name]
+        kind = _output_type(name)
+        return {"VECTOR6D": (0.0,) * 6, "VECTOR3D": (0.0,) * 3, "VECTOR6INT32": (0,) * 6,
+                "DOUBLE": 0.0, "BOOL": False}.get(kind, 0)
+
+    # -------------------------------------------------------------- program
+
+    def start_program(self) -> None:
+        with self.lock:
+            self.program_running = True
+            self.executing = False
+            self.mode = "idle"
+            self.outputs["output_int_register_0"] = READY
+            self.watchdog_period_s = 0.0
+            self.events.append("program started")
+
+    def stop_program(self, why: str) -> None:
+        with self.lock:
+            if self.program_running:
+                self.events.append(f"program stopped: {why}")
+            self.program_running = False
+            self.mode = "brake"
+            self.accel = max(self.accel, 2.0)
+            self.outputs["output_int_register_0"] = 0
+
+    def d(self, i: int) -> float:
+        return float(self.inputs.get(f"input_double_register_{i}", 0.0))
+
+    def on_inputs(self, values: dict[str, float | int]) -> None:
+        """A data package from a client: store it and let the 'script' react."""
+        with self.lock:
+            self.inputs.update(values)
+            if "input_int_register_0" in values:
+                self.last_input_time = time.monotonic()
+            if not self.program_running or self.frozen:
+                return
+            cmd = int(self.inputs.get("input_int_register_0", 0))
+            if cmd == CMD_NONE:
+                self.executing = False
+                self.outputs["output_int_register_0"] = READY
+                return
+            if cmd in REALTIME_CMDS:
+                self._process(cmd)
+                self.outputs["output_int_register_0"] = READY
+                return
+            if not self.executing:
+                self.executing = True
+                self._process(cmd)
+
+    def _process(self, cmd: int) -> None:
+        safe = not (self.protective or self.emergency)
+        if cmd == CMD_SPEEDL:
+            xd = [self.d(i) for i in range(6)]
+            self.log.append({"cmd": "speedL", "xd": xd, "a": self.d(6), "t": self.d(7),
+                             "protective": self.protective})
+            if safe:
+                self.mode, self.speed_target, self.accel = "speed", xd, max(self.d(6), 1e-3)
+        elif cmd == CMD_SERVOL:
+            target = [self.d(i) for i in range(6)]
+            self.log.append({"cmd": "servoL", "pose": target, "protective": self.protective})
+            if safe:
+                self.mode, self.servo_target = "servo", target
+        elif cmd == CMD_MOVEL:
+            target = [self.d(i) for i in range(6)]
+            self.log.append({"cmd": "moveL", "pose": target, "v": self.d(6), "a": self.d(7),
+                             "protective": self.protective})
+            if safe:
+                self.mode, self.move_target = "move", target
+                self.move_speed = max(self.d(6), 1e-4)
+        elif cmd in (CMD_SPEED_STOP, CMD_SERVO_STOP, CMD_STOPL):
+            self.log.append({"cmd": {15: "speedStop", 16: "servoStop", 33: "stopL"}[cmd]})
+            self.mode, self.accel = "brake", max(self.d(0), 0.5)
+            self.outputs["output_int_register_0"] = DONE
+        elif cmd == CMD_SET_WATCHDOG:
+            freq = self.d(0)
+            self.watchdog_period_s = 1.0 / freq if freq > 0 else 0.0
+            self.log.append({"cmd": "setWatchdog", "min_frequency": freq})
+            self.outputs["output_int_register_0"] = DONE
+        elif cmd == CMD_WATCHDOG:
+            pass  # the register write itself kicks the watchdog
+        elif cmd == CMD_PROTECTIVE_STOP:
+            self.trigger_protective_stop()
+            self.outputs["output_int_register_0"] = DONE
+        elif cmd == CMD_STOP_SCRIPT:
+            self.log.append({"cmd": "stopScript"})
+            self.stop_program("stopScript")
+        else:
+            self.log.append({"cmd": f"other:{cmd}"})
+            self.outputs["output_int_register_0"] = DONE
+
+    def trigger_protective_stop(self) -> None:
+        with self.lock:
+            self.protective = True
+            self.twist = [0.0] * 6
+            self.mode = "idle"
+            self.events.append("protective stop")
+
+    # -------------------------------------------------------------- physics
+
+    def step(self, dt: float) -> None:
+        with self.lock:
+            if self.frozen:
+                return
+            self.sim_time += dt
+            if (self.program_running and self.watchdog_period_s > 0
+                    and time.monotonic() - self.last_input_time > self.watchdog_period_s):
+                self.stop_program("watchdog")
+            if self.protective or self.emergency:
+                self.twist = [0.0] * 6
+                return
+            if self.mode == "speed":
+                self._ramp(self.speed_target, self.accel, dt)
+            elif self.mode == "brake":
+                self._ramp([0.0] * 6, self.accel, dt)
+                if not any(self.twist):
+                    self.mode = "idle"
+            elif self.mode == "servo":
+                self.twist = [(g - p) / max(dt, 1e-6) * 0.2 for g, p in
+                              zip(self.servo_target, self.pose, strict=True)]
+            elif self.mode == "move":
+                err = [g - p for g, p in zip(self.move_target, self.pose, strict=True)]
+                dist = math.sqrt(sum(e * e for e in err[:3]) + sum(e * e for e in err[3:]) * 0.01)
+                step = self.move_speed * dt
+                if dist <= step:
+                    self.pose, self.twist, self.mode = list(self.move_target), [0.0] * 6, "idle"
+                    if self.executing:
+                        self.outputs["output_int_register_0"] = DONE
+                    return
+                self.twist = [e / dist * self.move_speed for e in err]
+            elif self.mode == "idle":
+                self.twist = [0.0] * 6
+            self.pose = [p + v * dt for p, v in zip(self.pose, self.twist, strict=True)]
+
+    def _ramp(self, target: list[float], accel: float, dt: float) -> None:
+        dv = [t - v for t, v in zip(target, self.twist, strict=True)]
+        n = math.sqrt(sum(x * x for x in dv[:3]))
+        lim = accel * dt
+        scale = 1.0 if n <= lim else lim / n
+        self.twist = [v + x * scale for v, x in zip(self.twist, dv, strict=True)]
+
+    def snapshot(self) -> dict:
+        with self.lock:
+            return {"pose": self.pose, "twist": self.twist, "mode": self.mode,
+                    "program_running": self.program_running, "protective": self.protective,
+                    "emergency": self.emergency, "time": self.sim_time, "log": list(self.log),
+                    "events": list(self.events), "watchdog_period_s": self.watchdog_period_s}
+
+
+# ---------------------------------------------------------------------------- servers
+
+
+def _recv_exact(conn: socket.socket, n: int) -> bytes:
+    buf = b""
+    while len(buf) < n:
+        chunk = conn.recv(n - len(buf))
+        if not chunk:
+            raise ConnectionError("peer closed")
+        buf += chunk
+    return buf
+
+
+class Emulator:
+    """The listeners, one thread per client connection, the physics loop and the control port."""
+
+    def __init__(self, host: str, robot: Robot, lifetime_s: float, verbose: bool):
+        self.host, self.robot, self.verbose = host, robot, verbose
+        self.deadline = time.monotonic() + lifetime_s
+        self.stop = threading.Event()
+        self.clients: list[socket.socket] = []
+        self.clients_lock = threading.Lock()
+        self.parent = os.getppid()
+
+    def say(self, msg: str) -> None:
+        if self.verbose:
+            print(f"[rtde-emu] {msg}", file=sys.stderr, flush=True)
+
+    def listen(self, port: int) -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((self.host, port))
+        s.listen(8)
+        s.settimeout(0.2)
+        return s
+
+    def serve(self, listener: socket.socket, handler) -> None:
+        while not self.stop.is_set():
+            try:
+                conn, _ = listener.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with self.clients_lock:
+                self.clients.append(conn)
+            threading.Thread(target=self._guard, args=(handler, conn), daemon=True).start()
+
+    def _guard(self, handler, conn: socket.socket) -> None:
+        try:
+            handler(conn)
+        except (OSError, ConnectionError, struct.error) as exc:
+            self.say(f"{handler.__name__}: {exc}")
+        finally:
+            with self.clients_lock:
+                if conn in self.clients:
+                    self.clients.remove(conn)
+            try:
+                conn.close()
+            except OSError:
+                pass
+
+    def drop_clients(self) -> None:
+        with self.clients_lock:
+            for c in self.clients:
+                try:
+                    c.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+                c.close()
+            self.clients.clear()
+
+    # -------------------------------------------------------------- dashboard
+
+    def dashboard(self, conn: socket.socket) -> None:
+        conn.sendall(b"Connected: Universal Robots Dashboard Server\n")
+        buf = b""
+        while not self.stop.is_set():
+            chunk = conn.recv(1024)
+            if not chunk:
+                return
+            buf += chunk
+            while b"\n" in buf:
+                line, buf = buf.split(b"\n", 1)
+                req = line.decode(errors="replace").strip()
+                conn.sendall((self.dashboard_answer(req) + "\n").encode())
+
+    def dashboard_answer(self, req: str) -> str:
+        r = self.robot
+        self.say(f"dashboard: {req!r}")
+        low = req.lower()
+        if low == "polyscopeversion":
+            return f"URSoftware {r.major}.{r.minor}.0.10000 (Jan 01 2024)"
+        if low == "is in remote control":
+            return "true"
+        if low == "running":
+            return f"Program running: {'true' if r.program_running else 'false'}"
+        if low == "stop":
+            r.stop_program("dashboard stop")
+            return "Stopped"
+        if low == "robotmode":
+            return "Robotmode: RUNNING"
+        if low == "safetystatus":
+            return "Safetystatus: " + ("PROTECTIVE_STOP" if r.protective else "NORMAL")
+        if low == "safetymode":
+            return "Safetymode: " + ("PROTECTIVE_STOP" if r.protective else "NORMAL")
+        if low == "programstate":
+            return ("PLAYING" if r.program_running else "STOPPED") + " rtde_control"
+        if low == "unlock protective stop":
+            r.protective = False
+            return "Protective stop releasing"
+        if low == "close safety popup":
+            return "closing safety popup"
+        if low == "get robot model":
+            return "UR5"
+        if low == "quit":
+            return "Disconnected"
+        return f"could not understand: '{req}'"
+
+    # -------------------------------------------------------------- script upload
+
+    def script(self, conn: socket.socket) -> None:
+        conn.settimeout(0.05)
+        buf = b""
+        while not self.stop.is_set():
+            try:
+                chunk = conn.recv(65536)
+            except TimeoutError:
+                # A pause after data: the upload is complete, run it.
+                if buf:
+                    text = buf.decode(errors="replace")
+                    self.say(f"script received: {len(text)} chars")
+                    if "def " in text:
+                        self.robot.start_program()
+                    buf = b""
+                continue
+            if not chunk:
+                return
+            buf += chunk
+
+    # -------------------------------------------------------------- RTDE
+
+    def rtde(self, conn: socket.socket) -> None:
+        outputs: list[tuple[str, str]] = []
+        out_freq = 125.0
+        inputs: dict[int, list[tuple[str, str]]] = {}
+        streamer: threading.Thread | None = None
+        streaming = threading.Event()
+        send_lock = threading.Lock()
+
+        def send(kind: int, payload: bytes) -> None:
+            with send_lock:
+                conn.sendall(struct.pack(">HB", 3 + len(payload), kind) + payload)
+
+        def stream() -> None:
+            period = 1.0 / out_freq
+            fmt = ">B" + "".join(_FMT[t] for _, t in outputs)
+            nxt = time.monotonic()
+            while streaming.is_set() and not self.stop.is_set():
+                nxt += period
+                with self.robot.lock:
+                    frozen = self.robot.frozen
+                    vals: list = []
+                    for name, _ in outputs:
+                        v = self.robot.value(name)
+                        vals.extend(v if isinstance(v, tuple) else (v,))
+                if not frozen:
+                    try:
+                        send(DATA_PACKAGE, struct.pack(fmt, 1, *vals))
+                    except OSError:
+                        return
+                time.sleep(max(0.0, nxt - time.monotonic()))
+
+        while not self.stop.is_set():
+            size, kind = struct.unpack(">HB", _recv_exact(conn, 3))
+            payload = _recv_exact(conn, size - 3)
+            if kind == REQUEST_PROTOCOL_VERSION:
+                (version,) = struct.unpack(">H", payload[:2])
+                self.say(f"rtde: protocol version {version}")
+                send(REQUEST_PROTOCOL_VERSION, struct.pack(">B", 1 if version in (1, 2) else 0))
+            elif kind == GET_URCONTROL_VERSION:
+                send(GET_URCONTROL_VERSION,
+                     struct.pack(">IIII", self.robot.major, self.robot.minor, 0, 10000))
+            elif kind == SETUP_OUTPUTS:
+                (out_freq,) = struct.unpack(">d", payload[:8])
+                names = [n for n in payload[8:].decode().split(",") if n]
+                outputs = [(n, _output_type(n)) for n in names]
+                self.say(f"rtde: outputs @ {out_freq} Hz: {names}")
+                types = ",".join(t for _, t in outputs)
+                ok = all(t != "NOT_FOUND" for _, t in outputs)
+                send(SETUP_OUTPUTS, struct.pack(">B", 1 if ok else 0) + types.encode())
+            elif kind == SETUP_INPUTS:
+                names = [n for n in payload.decode().split(",") if n]
+                rid = len(inputs) + 1
+                recipe = [(n, _input_type(n)) for n in names]
+                inputs[rid] = recipe
+                self.say(f"rtde: input recipe {rid}: {names}")
+                types = ",".join(t for _, t in recipe)
+                ok = all(t != "NOT_FOUND" for _, t in recipe)
+                send(SETUP_INPUTS, struct.pack(">B", rid if ok else 0) + types.encode())
+            elif kind == START:
+                send(START, b"\x01")
+                if outputs and streamer is None:
+                    streaming.set()
+                    streamer = threading.Thread(target=stream, daemon=True)
+                    streamer.start()
+            elif kind == PAUSE:
+                streaming.clear()
+                streamer = None
+                send(PAUSE, b"\x01")
+            elif kind == DATA_PACKAGE:
+                rid = payload[0]
+                recipe = inputs.get(rid)
+                if recipe is None:
+                    self.say(f"rtde: data for unknown recipe {rid}")
+                    continue
+                fmt = ">" + "".join(_FMT[t] for _, t in recipe)
+                vals = struct.unpack(fmt, payload[1:1 + struct.calcsize(fmt)])
+                self.robot.on_inputs({n: v for (n, _), v in zip(recipe, vals, strict=True)})
+            elif kind == TEXT_MESSAGE:
+                pass
+            else:
+                self.say(f"rtde: unknown packet type {kind}")
+        streaming.clear()
+
+    # -------------------------------------------------------------- control port
+
+    def control(self, conn: socket.socket) -> None:
+        f = conn.makefile("rwb")
+        for raw in f:
+            req = json.loads(raw)
+            op = req.get("op")
+            r = self.robot
+            answer: dict = {"ok": True}
+            if op == "state":
+                answer = r.snapshot()
+            elif op == "protective_stop":
+                r.trigger_protective_stop()
+            elif op == "emergency_stop":
+                with r.lock:
+                    r.emergency, r.twist, r.mode = True, [0.0] * 6, "idle"
+            elif op == "clear":
+                with r.lock:
+                    r.protective = r.emergency = r.frozen = False
+            elif op == "freeze":
+                with r.lock:
+                    r.frozen = True
+            elif op == "drop":
+                self.drop_clients()
+            elif op == "set_pose":
+                with r.lock:
+                    r.pose = list(req["pose"])
+            elif op == "die":
+                f.write(b'{"ok": true}\n')
+                f.flush()
+                os._exit(0)
+            else:
+                answer = {"ok": False, "error": f"unknown op {op!r}"}
+            f.write((json.dumps(answer) + "\n").encode())
+            f.flush()
+
+    def run(self) -> None:
+        listeners = [(self.listen(DASHBOARD_PORT), self.dashboard),
+                     (self.listen(SCRIPT_PORT), self.script),
+                     (self.listen(RTDE_PORT), self.rtde)]
+        ctl = self.listen(0)
+        listeners.append((ctl, self.control))
+        for s, h in listeners:
+            threading.Thread(target=self.serve, args=(s, h), daemon=True).start()
+        print(f"READY {ctl.getsockname()[1]}", flush=True)
+        dt = 0.002
+        nxt = time.monotonic()
+        while time.monotonic() < self.deadline:
+            if os.getppid() != self.parent:
+                break  # orphaned: the test process is gone
+            nxt += dt
+            self.robot.step(dt)
+            time.sleep(max(0.0, nxt - time.monotonic()))
+            if nxt < time.monotonic() - 0.1:
+                nxt = time.monotonic()
+        self.stop.set()
+        os._exit(0)
+
+
+class EmulatorProcess:
+    """Start the emulator in a child process and talk to its control port (for tests).
+
+    Args:
+        host: loopback address to listen on (127.0.0.0/8).
+        lifetime_s: the child exits by itself after this long.
+        verbose: log protocol traffic to the child's stderr.
+    """
+
+    def __init__(self, host: str = "127.0.0.1", lifetime_s: float = 120.0, verbose: bool = False):
+        import subprocess
+
+        self.host = host
+        cmd = [sys.executable, os.path.abspath(__file__), "--host", host,
+               "--lifetime-s", str(lifetime_s)] + (["-v"] if verbose else [])
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None if verbose
+                                     else subprocess.DEVNULL, text=True)
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        if not line.startswith("READY"):
+            self.proc.kill()
+            raise RuntimeError(f"RTDE emulator on {host} did not start: {line!r}")
+        self.control_port = int(line.split()[1])
+        self._sock = socket.create_connection((host, self.control_port), timeout=5.0)
+        self._file = self._sock.makefile("rwb")
+
+    def request(self, op: str, **kw) -> dict:
+        """Send one control request (``state``, ``protective_stop``, ``drop``, ...)."""
+        self._file.write((json.dumps({"op": op, **kw}) + "\n").encode())
+        self._file.flush()
+        line = self._file.readline()
+        return json.loads(line) if line else {}
+
+    def state(self) -> dict:
+        """The emulated robot's state snapshot."""
+        return self.request("state")
+
+    def kill(self) -> None:
+        """End the child process (idempotent)."""
+        try:
+            self._sock.close()
+        except OSError:
+            pass
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=5.0)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line: ``--host 127.0.0.X [--lifetime-s S] [--pose x y z rx ry rz] [-v]``."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--lifetime-s", type=float, default=120.0)
+    p.add_argument("--pose", type=float, nargs=6, default=[0.3, 0.0, 0.4, 0.0, math.pi, 0.0])
+    p.add_argument("--major", type=int, default=3, help="controller major version (3 = CB3)")
+    p.add_argument("--minor", type=int, default=15)
+    p.add_argument("-v", "--verbose", action="store_true")
+    args = p.parse_args(argv)
+    if not args.host.startswith("127."):
+        p.error("the emulator listens on loopback (127.0.0.0/8) only")
+    robot = Robot(args.pose, args.major, args.minor)
+    Emulator(args.host, robot, args.lifetime_s, args.verbose).run()
+
+
+if __name__ == "__main__":
+    main()
