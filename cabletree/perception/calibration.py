@@ -25,9 +25,11 @@ import numpy as np
 from scipy import ndimage
 
 from cabletree.errors import ConfigError
+from cabletree.perception.markers import MarkerParams, marker_mask
 from cabletree.types import BallPress, SensorGeometry
 
-__all__ = ["Calibration", "calibrate", "downsample", "estimate_press", "press_slopes"]
+__all__ = ["Calibration", "calibrate", "downsample", "estimate_press", "marker_pixels",
+           "press_slopes"]
 
 _FORMAT = "cabletree-tactile-calibration-1"
 
@@ -42,22 +44,26 @@ def downsample(image: np.ndarray, scale: int) -> np.ndarray:
 
 @dataclass
 class Calibration:
-    """A sensor's no-contact frame and colour-difference -> slope table.
+    """A sensor's no-contact frame and colour -> slope table.
+
+    A pixel's colour is compared with the no-contact frame channel by channel as a log ratio
+    (the lights' fall-off and the vignetting multiply the shading, so the ratio does not depend
+    on where on the pad the pixel is); the three log ratios pick a cell of the table.
 
     Args:
         reference: ``H x W x 3`` uint8 no-contact frame at full resolution.
         table: ``bins**3 x 2`` float32 slopes ``(d depth/dx, d depth/dy)`` per colour cell.
         bins: cells per colour channel.
-        diff_range: colour differences in ``[-diff_range, diff_range)`` are binned; larger ones
-            are clipped into the end cells.
+        log_range: log ratios in ``[-log_range, log_range]`` are binned; larger ones are
+            clipped into the end cells.
         scale: downsampling factor the table works at.
         geometry: the sensor's image size and pixel scale.
     """
 
     reference: np.ndarray
     table: np.ndarray
-    bins: int = 32
-    diff_range: int = 128
+    bins: int = 40
+    log_range: float = 1.2
     scale: int = 2
     geometry: SensorGeometry = field(default_factory=SensorGeometry)
 
@@ -69,12 +75,14 @@ class Calibration:
         self.table = np.ascontiguousarray(self.table, dtype=np.float32)
         self._gx = np.ascontiguousarray(self.table[:, 0])
         self._gy = np.ascontiguousarray(self.table[:, 1])
-        # signed difference d in [-255, 255] is stored as d // 2 + 128 in uint8, then binned
-        codes = np.arange(256, dtype=np.int64)
-        diff = 2 * (codes - 128)
-        cell = ((diff + self.diff_range) * self.bins) // (2 * self.diff_range)
-        self._bin_of_code = np.clip(cell, 0, self.bins - 1).astype(np.uint8)
+        # cell of every (value, reference value) pair, indexed by value * 256 + reference
+        v = np.arange(256, dtype=np.float64) + 0.5
+        log_ratio = np.log(v[:, None] / v[None, :]).ravel()
+        cell = np.floor((log_ratio + self.log_range) * self.bins / (2.0 * self.log_range))
+        self._cell_of_pair = np.clip(cell, 0, self.bins - 1).astype(np.int32)
         self.reference_small = downsample(self.reference, self.scale)
+        ref = self.reference_small.astype(np.int32)
+        self._ref_code = [np.ascontiguousarray(ref[..., c]) for c in range(3)]
 
     @property
     def step_m(self) -> float:
@@ -83,10 +91,14 @@ class Calibration:
 
     def cell_index(self, image_small: np.ndarray) -> np.ndarray:
         """Table cell of every pixel of a downsampled image (``h x w`` int32)."""
-        code = cv2.addWeighted(image_small, 0.5, self.reference_small, -0.5, 128.0)
-        b = cv2.LUT(code, self._bin_of_code).astype(np.int32)
         n = self.bins
-        return (b[..., 0] * n + b[..., 1]) * n + b[..., 2]
+        table = self._cell_of_pair
+        idx = None
+        for c in range(3):
+            pair = (image_small[..., c].astype(np.int32) << 8) | self._ref_code[c]
+            cell = np.take(table, pair)
+            idx = cell if idx is None else idx * n + cell
+        return idx
 
     def slopes(self, image_small: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Slopes ``(gx, gy)`` of the indentation depth of a downsampled image.
@@ -105,7 +117,7 @@ class Calibration:
         g = self.geometry
         np.savez_compressed(
             Path(path), format=np.array(_FORMAT), reference=self.reference, table=self.table,
-            bins=self.bins, diff_range=self.diff_range, scale=self.scale,
+            bins=self.bins, log_range=self.log_range, scale=self.scale,
             geometry=np.array([g.height_px, g.width_px, g.mm_per_px], dtype=float))
 
     @classmethod
@@ -123,13 +135,32 @@ class Calibration:
                                       str(p))
                 h, w, mm = data["geometry"]
                 return cls(reference=data["reference"], table=data["table"],
-                           bins=int(data["bins"]), diff_range=int(data["diff_range"]),
+                           bins=int(data["bins"]), log_range=float(data["log_range"]),
                            scale=int(data["scale"]),
                            geometry=SensorGeometry(int(h), int(w), float(mm)))
         except FileNotFoundError:
             raise ConfigError("calibration file not found", str(p)) from None
         except (KeyError, ValueError, OSError) as exc:
             raise ConfigError(f"cannot read tactile calibration: {exc}", str(p)) from None
+
+
+def marker_pixels(image: np.ndarray, scale: int, params: MarkerParams,
+                  mask: np.ndarray | None = None) -> np.ndarray:
+    """Pixels of the downsampled image that a marker touches (bool, one pixel of margin).
+
+    Args:
+        image: ``H x W x 3`` uint8 full-resolution image.
+        scale: downsampling factor.
+        params: marker detection settings.
+        mask: the image's :func:`marker_mask`, if already computed.
+    """
+    if mask is None:
+        mask = marker_mask(image, params)
+    small = downsample(mask, scale)
+    return cv2.dilate(small, _CROSS) > 0
+
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 def estimate_press(image: np.ndarray, reference: np.ndarray, radius_m: float,
@@ -195,8 +226,9 @@ def press_slopes(press: BallPress, shape: tuple[int, int], step_m: float,
 
 
 def calibrate(presses: Sequence[tuple[np.ndarray, BallPress]], reference: np.ndarray,
-              geometry: SensorGeometry | None = None, scale: int = 2, bins: int = 32,
-              diff_range: int = 128, min_count: int = 3) -> Calibration:
+              geometry: SensorGeometry | None = None, scale: int = 2, bins: int = 40,
+              log_range: float = 1.2, min_count: int = 3,
+              markers: MarkerParams | None = None) -> Calibration:
     """Build the colour -> slope table from ball presses.
 
     Args:
@@ -206,9 +238,11 @@ def calibrate(presses: Sequence[tuple[np.ndarray, BallPress]], reference: np.nda
         geometry: sensor geometry (default: :class:`SensorGeometry`'s).
         scale: downsampling factor of the pipeline.
         bins: cells per colour channel.
-        diff_range: colour difference range binned (grey levels).
+        log_range: colour log-ratio range binned.
         min_count: cells with fewer training pixels are treated as empty (one noisy pixel
             should not decide a cell).
+        markers: how to find the gel markers, whose pixels carry no shading and are left
+            out (default: :class:`MarkerParams`'s).
 
     Returns:
         The calibration.
@@ -222,7 +256,9 @@ def calibrate(presses: Sequence[tuple[np.ndarray, BallPress]], reference: np.nda
     shape = (geometry.height_px, geometry.width_px, 3)
     empty = np.zeros((bins ** 3, 2), dtype=np.float32)
     cal = Calibration(reference=np.ascontiguousarray(reference, dtype=np.uint8), table=empty,
-                      bins=bins, diff_range=diff_range, scale=scale, geometry=geometry)
+                      bins=bins, log_range=log_range, scale=scale, geometry=geometry)
+    markers = markers or MarkerParams()
+    ref_markers = marker_pixels(reference, scale, markers)
     sums = np.zeros((2, bins ** 3))
     counts = np.zeros(bins ** 3)
     for i, (image, press) in enumerate(presses):
@@ -233,6 +269,7 @@ def calibrate(presses: Sequence[tuple[np.ndarray, BallPress]], reference: np.nda
             press = estimate_press(image, reference, press.radius_m, geometry)
         small = downsample(image, scale)
         known, gx, gy = press_slopes(press, small.shape[:2], cal.step_m)
+        known &= ~(ref_markers | marker_pixels(image, scale, markers))
         idx = cal.cell_index(small)[known]
         counts += np.bincount(idx, minlength=bins ** 3)
         sums[0] += np.bincount(idx, weights=gx[known], minlength=bins ** 3)
@@ -246,4 +283,4 @@ def calibrate(presses: Sequence[tuple[np.ndarray, BallPress]], reference: np.nda
     flat_nearest = ((nearest[0] * bins + nearest[1]) * bins + nearest[2]).reshape(-1)
     table = table[flat_nearest]
     return Calibration(reference=cal.reference, table=table.astype(np.float32), bins=bins,
-                       diff_range=diff_range, scale=scale, geometry=geometry)
+                       log_range=log_range, scale=scale, geometry=geometry)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 __all__ = ["ContactParams", "ContactShape", "contact_mask", "measure_contact", "wrap_half_turn"]
@@ -24,6 +25,8 @@ class ContactParams:
         min_depth_m: pixels pressed in deeper than this belong to the contact.
         depth_fraction: ... or deeper than this fraction of the deepest point, whichever is
             larger; this follows the imprint's rim as the load changes.
+        keep_fraction: pieces of the region smaller than this fraction of the largest piece are
+            noise and are dropped.
         min_pixels: fewer contact pixels than this is no contact (noise specks).
         quality_area_m2: contact area from which the imprint is good (S = 1).
         width_bin_m: length of the slices along the axis in which the width is measured.
@@ -31,6 +34,7 @@ class ContactParams:
 
     min_depth_m: float = 0.03e-3
     depth_fraction: float = 0.2
+    keep_fraction: float = 0.2
     min_pixels: int = 30
     quality_area_m2: float = 4e-6
     width_bin_m: float = 0.5e-3
@@ -80,7 +84,15 @@ def contact_mask(depth_m: np.ndarray, params: ContactParams = ContactParams()) -
         ``H x W`` bool mask.
     """
     peak = float(depth_m.max())
-    return depth_m > max(params.min_depth_m, params.depth_fraction * peak)
+    mask = (depth_m > max(params.min_depth_m, params.depth_fraction * peak)).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 2:
+        return mask.astype(bool)
+    # drop noise specks, keep every sizeable piece (a bent cable may leave two)
+    area = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.zeros(n, dtype=bool)
+    keep[1:] = area >= params.keep_fraction * area.max()
+    return keep[labels]
 
 
 def measure_contact(depth_m: np.ndarray, step_m: float,
@@ -118,13 +130,25 @@ def measure_contact(depth_m: np.ndarray, step_m: float,
     # major axis direction of the 2x2 covariance in closed form
     theta = wrap_half_turn(0.5 * math.atan2(2.0 * sxy, sxx - syy))
     c, s = math.cos(theta), math.sin(theta)
-    # where the axis crosses x = 0; |theta| near pi/2 has no such crossing, keep the centroid
-    y0 = cy - cx * s / c if abs(c) > 1e-3 else cy
-    area = n * step_m * step_m
     along = dx * c + dy * s
     bin_m = max(params.width_bin_m, step_m)
     idx = np.floor((along - along.min()) / bin_m).astype(np.int64)
     counts = np.bincount(idx)
+    nonzero = counts[counts > 0]
+    full = counts >= 0.8 * float(np.median(nonzero))
+    # Refine the axis by a line through the slices' mid-points: the frame clips the imprint
+    # obliquely, which tilts the plain PCA axis by ~(width/length)^2 * tan(theta).
+    if full.sum() >= 3:
+        across = dy * c - dx * s
+        mid = np.bincount(idx, weights=across)[full] / counts[full]
+        at = (np.nonzero(full)[0] + 0.5) * bin_m + float(along.min())
+        slope, offset = np.polyfit(at, mid, 1, w=np.sqrt(counts[full]))
+        cx, cy = cx - offset * s, cy + offset * c
+        theta = wrap_half_turn(theta + math.atan(slope))
+        c, s = math.cos(theta), math.sin(theta)
+    # where the axis crosses x = 0; |theta| near pi/2 has no such crossing, keep the centroid
+    y0 = cy - cx * s / c if abs(c) > 1e-3 else cy
+    area = n * step_m * step_m
     # the end slices are cut by the frame or the imprint's rounded ends: measure inside them
     inner = counts[1:-1] if counts.size > 2 else counts
     inner = inner[inner > 0]

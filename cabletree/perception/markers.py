@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-__all__ = ["MarkerParams", "MarkerTracker", "detect_markers"]
+__all__ = ["MarkerParams", "MarkerTracker", "detect_markers", "marker_mask", "markers_from_mask"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,40 @@ class MarkerParams:
     smoothness: float = 1.0
 
 
+def marker_mask(image: np.ndarray, params: MarkerParams = MarkerParams()) -> np.ndarray:
+    """Pixels darker than their surroundings by the marker contrast (255) and others (0).
+
+    Args:
+        image: ``H x W x 3`` uint8 RGB image, or an ``H x W`` uint8 grey image.
+        params: detection settings.
+
+    Returns:
+        ``H x W`` uint8 mask.
+    """
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    grey = cv2.GaussianBlur(grey, (3, 3), 0)
+    return cv2.adaptiveThreshold(grey, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV,
+                                 params.block_px, params.contrast)
+
+
+def markers_from_mask(mask: np.ndarray, params: MarkerParams = MarkerParams()) -> np.ndarray:
+    """Centroids of the marker-sized blobs of a :func:`marker_mask`.
+
+    Args:
+        mask: ``H x W`` uint8 mask.
+        params: detection settings.
+
+    Returns:
+        ``N x 2`` float array of ``(column, row)`` pixel centroids, sorted by row then column.
+    """
+    _, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    area = stats[1:, cv2.CC_STAT_AREA]
+    keep = (area >= params.min_area_px) & (area <= params.max_area_px)
+    pts = centroids[1:][keep]
+    order = np.lexsort((pts[:, 0], pts[:, 1]))
+    return pts[order]
+
+
 def detect_markers(image: np.ndarray, params: MarkerParams = MarkerParams()) -> np.ndarray:
     """Centroids of the dark markers of a tactile image.
 
@@ -52,16 +86,7 @@ def detect_markers(image: np.ndarray, params: MarkerParams = MarkerParams()) -> 
     Returns:
         ``N x 2`` float array of ``(column, row)`` pixel centroids, sorted by row then column.
     """
-    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    grey = cv2.GaussianBlur(grey, (3, 3), 0)
-    mask = cv2.adaptiveThreshold(grey, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV,
-                                 params.block_px, params.contrast)
-    _, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    area = stats[1:, cv2.CC_STAT_AREA]
-    keep = (area >= params.min_area_px) & (area <= params.max_area_px)
-    pts = centroids[1:][keep]
-    order = np.lexsort((pts[:, 0], pts[:, 1]))
-    return pts[order]
+    return markers_from_mask(marker_mask(image, params), params)
 
 
 class MarkerTracker:

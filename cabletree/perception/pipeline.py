@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from cabletree.perception.calibration import Calibration, downsample
+from cabletree.perception.calibration import Calibration, downsample, marker_pixels
 from cabletree.perception.contact import (
     ContactParams,
     ContactShape,
@@ -19,7 +20,12 @@ from cabletree.perception.contact import (
     measure_contact,
 )
 from cabletree.perception.depth import PoissonSolver
-from cabletree.perception.markers import MarkerParams, MarkerTracker, detect_markers
+from cabletree.perception.markers import (
+    MarkerParams,
+    MarkerTracker,
+    marker_mask,
+    markers_from_mask,
+)
 from cabletree.types import CableEstimate, TactileFrame
 
 __all__ = ["Observation", "TactilePipeline"]
@@ -55,23 +61,30 @@ class TactilePipeline:
         calibration: the sensor's calibration (reference frame, slope table, geometry).
         contact: contact-region thresholds (default: :class:`ContactParams`'s).
         markers: marker detection and matching settings; None disables marker tracking
-            (``friction_d`` is then 0).
+            (``friction_d`` is then 0; markers are still masked out of the shading).
         baseline_quantile: the untouched gel's depth is taken as this quantile of the depth
             map (the imprint covers well under this fraction of the pad).
+        fill_px: side of the window whose unmasked pixels fill the slopes under a marker.
     """
 
     def __init__(self, calibration: Calibration, contact: ContactParams | None = None,
-                 markers: MarkerParams | None = _DEFAULT_MARKERS, baseline_quantile: float = 0.3):
+                 markers: MarkerParams | None = _DEFAULT_MARKERS, baseline_quantile: float = 0.3,
+                 fill_px: int = 7):
         self.calibration = calibration
         self.contact_params = contact or ContactParams()
-        self.marker_params = markers
+        self.marker_params = markers or MarkerParams()
+        self.track_markers = markers is not None
         self.baseline_quantile = baseline_quantile
+        self.fill_px = fill_px
         h, w = calibration.reference_small.shape[:2]
         self._solver = PoissonSolver(h, w)
+        ref_mask = marker_mask(calibration.reference, self.marker_params)
+        self._ref_marker_px = marker_pixels(calibration.reference, calibration.scale,
+                                            self.marker_params, ref_mask)
         self._tracker: MarkerTracker | None = None
-        if markers is not None:
-            ref_pts = detect_markers(calibration.reference, markers)
-            self._tracker = MarkerTracker(ref_pts, markers)
+        if self.track_markers:
+            self._tracker = MarkerTracker(markers_from_mask(ref_mask, self.marker_params),
+                                          self.marker_params)
 
     @property
     def tracker(self) -> MarkerTracker | None:
@@ -83,18 +96,29 @@ class TactilePipeline:
         if self._tracker is not None:
             self._tracker.reset()
 
-    def depth(self, image: np.ndarray) -> np.ndarray:
+    def depth(self, image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Indentation depth of an image at the pipeline's scale, metres, ~0 off contact.
 
         Args:
             image: ``H x W x 3`` uint8 tactile image.
+            mask: the image's :func:`marker_mask`, if already computed.
         """
         cal = self.calibration
         gx, gy = cal.slopes(downsample(image, cal.scale))
+        # markers hide the shading: take their slopes from the pixels around them
+        hidden = self._ref_marker_px | marker_pixels(image, cal.scale, self.marker_params, mask)
+        seen = (~hidden).astype(np.float32)
+        k = (self.fill_px, self.fill_px)
+        weight = cv2.boxFilter(seen, -1, k, normalize=False)
+        np.maximum(weight, 1.0, out=weight)
+        for g in (gx, gy):
+            g *= seen
+            filled = cv2.boxFilter(g, -1, k, normalize=False) / weight
+            np.copyto(g, filled, where=hidden)
         depth = self._solver.solve(gx, gy, cal.step_m)
         sample = depth[::3, ::3].ravel()
-        k = int(self.baseline_quantile * (sample.size - 1))
-        depth -= np.partition(sample, k)[k]
+        q = int(self.baseline_quantile * (sample.size - 1))
+        depth -= np.partition(sample, q)[q]
         return depth
 
     def observe(self, frame: TactileFrame) -> Observation:
@@ -108,12 +132,13 @@ class TactilePipeline:
         if image.shape != (g.height_px, g.width_px, 3):
             raise ValueError(f"frame from sensor '{frame.sensor}' is {image.shape}, the "
                              f"calibration is for {g.height_px}x{g.width_px}x3")
-        depth = self.depth(image)
+        dots = marker_mask(image, self.marker_params)
+        depth = self.depth(image, dots)
         mask = contact_mask(depth, self.contact_params)
         shape = measure_contact(depth, self.calibration.step_m, self.contact_params, mask)
         d_m = 0.0
         if self._tracker is not None:
-            disp = self._tracker.update(detect_markers(image, self.marker_params))
+            disp = self._tracker.update(markers_from_mask(dots, self.marker_params))
             d_m = float(np.hypot(*disp.mean(axis=0))) * g.m_per_px
             found = self._tracker.found.copy()
         else:
