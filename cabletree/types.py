@@ -152,6 +152,9 @@ class CableEstimate:
             proportional to the friction force.
         valid: False when no usable contact was found (the other values are then meaningless).
         stamp_s: time stamp of the frame the estimate came from, seconds.
+        depth: mean indentation depth over the contact region, metres (with ``width`` it
+            gives the curvature of the pressed body, which tells the plug from the cable at
+            any grip force).
     """
 
     y: float = 0.0
@@ -162,6 +165,7 @@ class CableEstimate:
     friction_d: float = 0.0
     valid: bool = False
     stamp_s: float = 0.0
+    depth: float = 0.0
 
 
 @dataclass(frozen=True)
