@@ -103,7 +103,7 @@ class GelSightRenderer:
         seed: seeds the fixed gel texture and the noise.
         noise_sigma: standard deviation of the sensor noise on the 0-255 scale.
         gel: mechanical constants.
-        blur_sigma_px: optical blur of the camera, pixels (0 = none).
+        blur: the camera's optical blur, a 3 x 3 binomial kernel (sigma about 0.7 px).
     """
 
     def __init__(
@@ -113,7 +113,7 @@ class GelSightRenderer:
         seed: int = 0,
         noise_sigma: float = 7.0,
         gel: GelModel = _DEFAULT_GEL,
-        blur_sigma_px: float = 0.8,
+        blur: bool = True,
     ):
         rows, cols = (int(m) for m in markers)
         if rows < 0 or cols < 0:
@@ -128,7 +128,7 @@ class GelSightRenderer:
         self.seed = int(seed)
         self.noise_sigma = float(noise_sigma)
         self.gel = gel
-        self.blur_sigma_px = float(blur_sigma_px)
+        self.blur = bool(blur)
         self._rng = np.random.default_rng([self.seed, 0x6E1])
         self._base_f = self._make_background()
         self._base_u8 = np.clip(self._base_f + 0.5, 0, 255).astype(np.uint8)
@@ -249,26 +249,28 @@ class GelSightRenderer:
         if not contact.in_contact or force <= 0 or len(pts) == 0:
             return None
         radius = np.broadcast_to(np.asarray(contact.radius_m, float), (len(pts),))
-        pts, radius = _resample(pts, radius, step_m=0.25e-3)
-        half_x, half_y = (s / 2.0 for s in self.geometry.size_m)
-        on_pad = (np.abs(pts[:, 0]) <= half_x + radius) & (np.abs(pts[:, 1]) <= half_y + radius)
         if len(pts) > 1:
-            seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-            length = np.zeros(len(pts))
-            length[:-1] += seg / 2
-            length[1:] += seg / 2
+            pts, radius, length = _resample(pts, radius, step_m=0.25e-3)
         else:
-            length = np.full(1, 2.0 * radius[0])  # a point contact: a short cylinder
-        weight = np.where(on_pad, length, 0.0) * (4.0 / 3.0) * np.sqrt(2.0 * radius)
-        weight *= self.gel.foundation_stiffness_pa_per_m
-        if not np.any(weight > 0):
+            length = 2.0 * radius  # a point contact: taken as a cylinder one diameter long
+        half_x, half_y = (s / 2.0 for s in self.geometry.size_m)
+        # the part of the cable over the pad carries the load
+        on_pad = (np.abs(pts[:, 0]) <= half_x) & (np.abs(pts[:, 1]) <= half_y)
+        if not np.any(on_pad):
             return None
-        r_max = float(radius[weight > 0].max())
+        radius, length = radius[on_pad], length[on_pad]
+        weight = length * (4.0 / 3.0) * np.sqrt(2.0 * radius)
+        weight *= self.gel.foundation_stiffness_pa_per_m
+        r_max = float(radius.max())
+        c_lo = r_max * (1.0 - self.gel.max_depth_fraction)
+        if float(np.ptp(radius)) < 1e-9:
+            # uniform cable: F = sum(weight) * d^(3/2), solved in closed form
+            depth = (force / float(weight.sum())) ** (2.0 / 3.0)
+            return max(r_max - depth, c_lo)
 
         def excess(c: float) -> float:
-            return float(np.sum(weight * np.maximum(radius - c, 0.0) ** 1.5)) - force
+            return float(np.dot(weight, np.maximum(radius - c, 0.0) ** 1.5)) - force
 
-        c_lo = r_max * (1.0 - self.gel.max_depth_fraction)
         if excess(c_lo) <= 0:
             return c_lo  # the gel bottoms out
         return float(brentq(excess, c_lo, r_max, xtol=1e-9))
@@ -311,8 +313,8 @@ class GelSightRenderer:
             self._shade_contact(img, segments)
         if self.markers[0] and self.markers[1]:
             self._draw_markers(img, self._displaced_markers(segments, friction_n))
-        if self.blur_sigma_px > 0:
-            cv2.GaussianBlur(img, (5, 5), self.blur_sigma_px, dst=img)
+        if self.blur:
+            cv2.GaussianBlur(img, (3, 3), 0, dst=img)
         if self.noise_sigma > 0:
             self._add_noise(img, frame_index)
         return img
@@ -348,9 +350,12 @@ class GelSightRenderer:
                        borderType=cv2.BORDER_REPLICATE)
         gy = cv2.Sobel(height, cv2.CV_32F, 0, 1, ksize=3, scale=scale, delta=centre,
                        borderType=cv2.BORDER_REPLICATE)
-        maps = cv2.pyrUp(cv2.merge([gx, gy]))
-        ratio = cv2.remap(self._lut, maps, None, cv2.INTER_LINEAR,
+        # shade at half resolution (the gel has no detail finer than its smoothing), then one
+        # pyramid step up; the ratio is exactly 1 where the gel is flat, so the window's seams
+        # do not show
+        ratio = cv2.remap(self._lut, cv2.merge([gx, gy]), None, cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_REPLICATE)
+        ratio = cv2.pyrUp(ratio)
         rows = slice(2 * i0, 2 * i1)
         cols = slice(2 * j0, 2 * j1)
         shaded = cv2.multiply(self._base_f[rows, cols], ratio)
@@ -394,17 +399,21 @@ class GelSightRenderer:
 
     def _draw_markers(self, img: np.ndarray, pos: np.ndarray) -> None:
         shift = 4
-        fixed = np.round(pos * (1 << shift)).astype(np.int64)
         radius = round(self._marker_radius_px * (1 << shift))
-        for (u, v), inside in zip(fixed, self._inside(pos), strict=True):
-            if inside:  # a marker pushed off the gel's visible area is gone
-                cv2.circle(img, (int(u), int(v)), radius, (28, 26, 30), -1, cv2.LINE_AA,
-                           shift)
+        inside = self._inside(pos)  # a marker pushed off the gel's visible area is gone
+        fixed = np.round(pos[inside] * (1 << shift)).astype(np.int64).tolist()
+        for u, v in fixed:
+            cv2.circle(img, (u, v), radius, _MARKER_RGB, -1, cv2.LINE_AA, shift)
 
     def _add_noise(self, img: np.ndarray, frame_index: int | None) -> None:
-        rng = self._rng if frame_index is None else np.random.default_rng(
-            [self.seed, 0x401, frame_index & 0xFFFFFFFF, (frame_index >> 32) & 0xFFFFFFFF])
-        b, dy, dx = rng.integers(0, [_NOISE_BANK, _NOISE_MARGIN_PX, _NOISE_MARGIN_PX])
+        if frame_index is None:
+            b, dy, dx = self._rng.integers(0, [_NOISE_BANK, _NOISE_MARGIN_PX, _NOISE_MARGIN_PX])
+        else:
+            # a hash of (seed, frame) picks the noise: cheaper than a new Generator per frame
+            key = _mix64(_mix64(self.seed) ^ (frame_index & 0xFFFFFFFFFFFFFFFF))
+            b = key % _NOISE_BANK
+            dy = (key >> 8) % _NOISE_MARGIN_PX
+            dx = (key >> 24) % _NOISE_MARGIN_PX
         h, w = img.shape[:2]
         cv2.add(img, self._noise_pos[b, dy:dy + h, dx:dx + w], dst=img)
         cv2.subtract(img, self._noise_neg[b, dy:dy + h, dx:dx + w], dst=img)
@@ -482,6 +491,7 @@ class GelSightRenderer:
 _LIGHT_AZIMUTH_DEG = (90.0, 210.0, 330.0)
 """Azimuths of the red, green and blue lights in the image plane (from +u toward +v)."""
 _LIGHT_ELEVATION_DEG = 35.0
+_MARKER_RGB = (28, 26, 30)
 _CROSSTALK = np.array([[1.0, 0.12, 0.08], [0.10, 1.0, 0.14], [0.09, 0.11, 1.0]])
 """How much of each light (columns) each camera channel (rows) sees."""
 
@@ -519,17 +529,27 @@ def _stamp_segment(height: np.ndarray, s: _Segment, i0: int, j0: int, pad: int) 
 
 
 def _resample(pts: np.ndarray, radius: np.ndarray, step_m: float
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Points every ``step_m`` along a polyline (the original vertices kept)."""
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Midpoints of pieces of about ``step_m`` along a polyline, their radii and lengths."""
     if len(pts) < 2:
-        return pts, radius
+        return pts, radius, np.full(len(pts), 0.0)
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 0:
-        return pts[:1], radius[:1]
-    q = np.union1d(np.arange(0.0, s[-1], step_m), s)
-    return (np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1),
-            np.interp(q, s, radius))
+    total = float(s[-1])
+    if total <= 0:
+        return pts[:1], radius[:1], np.zeros(1)
+    n = max(math.ceil(total / step_m), 1)
+    q = (np.arange(n) + 0.5) * (total / n)
+    mid = np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
+    return mid, np.interp(q, s, radius), np.full(n, total / n)
+
+
+def _mix64(x: int) -> int:
+    """SplitMix64 finaliser: a well-spread 64-bit hash of an integer."""
+    x = (x + 0x9E3779B97F4A7C15) & 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    return x ^ (x >> 31)
 
 
 def _simplify(uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray,
