@@ -1,4 +1,8 @@
-"""``cabletree fit`` (and ``cabletree collect``): learning the cable model (DESIGN §8, §10).
+"""``cabletree fit`` and ``cabletree collect``: learning the cable model (DESIGN §8, §10).
+
+This module also holds :func:`follow_stroke`, the plain-Python following loop (grip and pose
+control on perception estimates, one workspace stroke) that ``collect`` runs: the pure
+controllers in :mod:`cabletree.control` must not import a backend, so the loop lives here.
 
 ``fit DATA.npz --out MODEL.json`` reads a data file written by ``collect``, fits
 ``x_dot = A x + B u`` by least squares (80/20 split by trajectory), designs the LQR gain with
@@ -16,12 +20,18 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import shlex
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cabletree.backends.base import Backend, Rate
+from cabletree.control.conditions import FallCheck
+from cabletree.control.grip import GripController
 from cabletree.control.model import (
     DEFAULT_Q,
     DEFAULT_R,
@@ -30,9 +40,171 @@ from cabletree.control.model import (
     design_lqr,
     fit_linear_model,
 )
+from cabletree.control.pose import PoseController, alpha_from_measurements, phi_from_velocity
 from cabletree.errors import ConfigError, Location
+from cabletree.types import CableEstimate, Pose, TactileFrame
 
-__all__ = ["add_parser", "fit_data_file", "read_data_file"]
+__all__ = ["StrokeResult", "StrokeSettings", "add_parser", "fit_data_file", "follow_stroke",
+           "read_data_file"]
+
+DEFAULT_FIXED_GRIPPER = Pose(0.0, 0.0, 0.30)
+"""docs/frames.md's fixed-gripper pose, used when a backend has no calibrated landmark."""
+
+
+# ----------------------------------------------------------------------------- following
+
+
+@dataclass(frozen=True)
+class StrokeSettings:
+    """How one following stroke runs.
+
+    Args:
+        speed_m_s: following speed.
+        arm_rate_hz: pose control (TCP velocity command) rate; the paper: 125 Hz.
+        grip_rate_hz: grip control rate; the paper: 60 Hz.
+        max_travel_m: the stroke ends when the TCP has moved this far along +x.
+        timeout_s: the stroke ends after this much backend-clock time.
+        command_hold_s: duration of each TCP velocity command (like ``speedL``'s time).
+        stop_on_fall: end the stroke when the about-to-fall check fires.
+    """
+
+    speed_m_s: float = 0.025
+    arm_rate_hz: float = 125.0
+    grip_rate_hz: float = 60.0
+    max_travel_m: float = 0.45
+    timeout_s: float = 40.0
+    command_hold_s: float = 0.05
+    stop_on_fall: bool = True
+
+
+@dataclass
+class StrokeResult:
+    """What one stroke did, one row per new tactile frame of the moving sensor.
+
+    Attributes:
+        reason: why it ended: ``"travel"``, ``"about to fall: ..."`` or ``"timeout"``.
+        travel_m: TCP travel along +x.
+        duration_s: backend-clock time.
+        stamp_s: frame time stamps.
+        state: estimated ``[y, theta, alpha]`` at each frame (the last valid one is held
+            across invalid frames).
+        valid: whether the frame gave a valid estimate with a good imprint.
+        phi: mean pulling direction (relative to alpha) actually sent from this frame to the
+            next, radians.
+        friction_d: D at each frame, metres.
+        quality: S at each frame.
+        width_m: the moving gripper's opening at each frame.
+    """
+
+    reason: str = ""
+    travel_m: float = 0.0
+    duration_s: float = 0.0
+    stamp_s: list[float] = field(default_factory=list)
+    state: list[list[float]] = field(default_factory=list)
+    valid: list[bool] = field(default_factory=list)
+    phi: list[float] = field(default_factory=list)
+    friction_d: list[float] = field(default_factory=list)
+    quality: list[float] = field(default_factory=list)
+    width_m: list[float] = field(default_factory=list)
+
+
+def follow_stroke(
+    backend: Backend,
+    estimate: Callable[[TactileFrame], CableEstimate],
+    pose: PoseController,
+    grip: GripController,
+    settings: StrokeSettings | None = None,
+    fall: FallCheck | None = None,
+    fixed_gripper: Pose | None = None,
+) -> StrokeResult:
+    """Slide along the cable for one stroke: grip and pose control on perception only.
+
+    Per arm cycle: a new moving-sensor frame is turned into an estimate; alpha comes from the
+    TCP pose, the measured y and the fixed gripper's calibrated pose; the pose controller's
+    twist is sent; every grip period the grip controller's opening velocity is integrated
+    into the finger width target. The moving gripper must already hold the cable.
+
+    Args:
+        backend: the robot.
+        estimate: the moving sensor's perception (e.g. ``TactilePipeline.estimate``).
+        pose: the pose controller.
+        grip: the grip controller (reset by the caller at each new grasp).
+        settings: rates, speed and limits.
+        fall: the about-to-fall check (reset here); None never stops early.
+        fixed_gripper: calibrated fixed-gripper pose (default: the backend's
+            ``"fixed_gripper"`` landmark, else docs/frames.md's).
+
+    Returns:
+        The stroke's log.
+    """
+    cfg = settings or StrokeSettings()
+    fixed = fixed_gripper or backend.landmarks().get("fixed_gripper", DEFAULT_FIXED_GRIPPER)
+    clock, arm, gripper = backend.clock, backend.arm, backend.moving_gripper
+    sensor = backend.sensors["moving"]
+    out = StrokeResult()
+    if fall is not None:
+        fall.reset()
+    t0 = clock.now()
+    x0 = arm.tcp_pose().x
+    limits = gripper.limits
+    width_target = gripper.last_target_m if gripper.last_target_m is not None \
+        else gripper.width()
+    grip_period = 1.0 / cfg.grip_rate_hz
+    next_grip = t0
+    state = np.zeros(3)
+    last = CableEstimate()
+    last_seq: int | None = None
+    phi_sum, phi_n = 0.0, 0
+    rate = Rate(clock, cfg.arm_rate_hz)
+    while True:
+        now = clock.now()
+        frame = sensor.read()
+        tcp = arm.tcp_pose()
+        if frame.seq >= 0 and frame.seq != last_seq:
+            if out.stamp_s:
+                out.phi.append(phi_sum / phi_n if phi_n else math.nan)
+            phi_sum, phi_n = 0.0, 0
+            last_seq = frame.seq
+            last = estimate(frame)
+            good = bool(last.valid and last.quality >= 0.5)
+            if last.valid:
+                state = np.array([last.y, last.theta,
+                                  alpha_from_measurements(tcp, last.y, fixed)])
+            out.stamp_s.append(frame.stamp_s)
+            out.state.append(state.tolist())
+            out.valid.append(good)
+            out.friction_d.append(last.friction_d)
+            out.quality.append(last.quality if last.valid else 0.0)
+            out.width_m.append(gripper.width())
+            if fall is not None and fall.update(last) and cfg.stop_on_fall:
+                out.reason = f"about to fall: {fall.reason}"
+                break
+        if now >= next_grip:
+            d, s = (last.friction_d, last.quality) if last.valid else (0.0, 0.0)
+            width_target += grip.update(d, s) * grip_period
+            width_target = min(max(width_target, limits.min_width_m), limits.max_width_m)
+            gripper.command_width(width_target)
+            next_grip += grip_period * max(1, math.ceil((now - next_grip) / grip_period + 1e-9))
+        sent = arm.set_tcp_velocity(pose.command(state, cfg.speed_m_s), cfg.command_hold_s)
+        if out.stamp_s and math.hypot(sent[0], sent[1]) > 1e-9:
+            phi_sum += phi_from_velocity(sent[0], sent[1], state[2])
+            phi_n += 1
+        out.travel_m = tcp.x - x0
+        if out.travel_m >= cfg.max_travel_m:
+            out.reason = "travel"
+            break
+        if now - t0 >= cfg.timeout_s:
+            out.reason = "timeout"
+            break
+        rate.sleep()
+    if len(out.phi) < len(out.stamp_s):
+        out.phi.append(phi_sum / phi_n if phi_n else math.nan)
+    arm.stop()
+    out.duration_s = clock.now() - t0
+    return out
+
+
+# ----------------------------------------------------------------------------- fit
 
 _REQUIRED = ("state", "phi", "trajectory", "dt_s")
 
