@@ -1,0 +1,28 @@
+cabletree: 1
+doc: >-
+  Follow a headphone cable to its plug, then insert the plug into the jack: follow -> plug
+  felt -> release the fixed gripper -> move over the jack -> align by touch -> insert.
+import: [subtrees/follow.yaml, subtrees/insert.yaml]
+main: headphone_insertion
+trees:
+  headphone_insertion:
+    sequence:
+      name: headphone insertion
+      memory: true
+      children:
+        - behaviour: GraspCable
+          name: grip next to the fixed gripper
+          params: {gripper: moving, current_ma: 300.0}
+        - subtree: follow_to_end
+          ports: {followed_m: "{followed_m}"}
+        - behaviour: PlugFelt            # the cable may have ended without a plug
+          name: plug in the grip
+        - behaviour: OpenGripper
+          name: release the fixed gripper
+          params: {gripper: fixed}
+        - behaviour: MoveToJack
+          name: move over the jack
+          params: {landmark: jack, offset_m: [0.0, 0.0, 0.03], speed_m_s: 0.05}
+          ports: {jack_pose: "{jack_pose}"}
+        - subtree: align_and_insert
+          ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}

@@ -1,0 +1,24 @@
+cabletree: 1
+doc: Inserting a plug held in the moving gripper into a jack.
+trees:
+  align_and_insert:
+    doc: Align the plug by touch over the jack, then push it in; each step time-limited.
+    ports:
+      jack_pose: {direction: in, doc: calibrated pose of the jack}
+      inserted: out
+    root:
+      sequence:
+        name: align and insert
+        memory: true
+        children:
+          - timeout:
+              duration_s: 15.0
+              child:
+                behaviour: AlignPlug
+                ports: {jack_pose: "{jack_pose}"}
+          - timeout:
+              duration_s: 15.0
+              child:
+                behaviour: InsertPlug
+                params: {depth_m: 0.012, speed_m_s: 0.005}
+                ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}
