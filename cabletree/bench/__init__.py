@@ -20,7 +20,7 @@ from types import ModuleType
 
 __all__ = ["SUITES", "add_common_options", "add_parser", "load_suite"]
 
-SUITES: dict[str, str] = {}
+SUITES: dict[str, str] = {"perception": "cabletree.bench.perception"}
 """Suite name -> module implementing it."""
 
 

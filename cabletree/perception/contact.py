@@ -51,6 +51,7 @@ class ContactShape:
         area_m2: region area.
         width_m: median extent across the axis over the slices along it.
         max_depth_m: deepest indentation in the region.
+        mean_depth_m: mean indentation over the region.
         valid: False when there is no contact.
     """
 
@@ -60,6 +61,7 @@ class ContactShape:
     area_m2: float = 0.0
     width_m: float = 0.0
     max_depth_m: float = 0.0
+    mean_depth_m: float = 0.0
     valid: bool = False
 
 
@@ -153,5 +155,7 @@ def measure_contact(depth_m: np.ndarray, step_m: float,
     inner = counts[1:-1] if counts.size > 2 else counts
     inner = inner[inner > 0]
     width = float(np.median(inner)) * step_m * step_m / bin_m if inner.size else 0.0
+    inside = depth_m[rows, cols]
     return ContactShape(y=y0, theta=theta, centroid_m=(cx, cy), area_m2=area, width_m=width,
-                        max_depth_m=float(depth_m[rows, cols].max()), valid=True)
+                        max_depth_m=float(inside.max()), mean_depth_m=float(inside.mean()),
+                        valid=True)

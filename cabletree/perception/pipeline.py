@@ -148,7 +148,8 @@ class TactilePipeline:
             else 0.0
         est = CableEstimate(y=shape.y, theta=shape.theta, contact_area=shape.area_m2,
                             quality=quality, width=shape.width_m, friction_d=d_m,
-                            valid=shape.valid, stamp_s=frame.stamp_s)
+                            valid=shape.valid, stamp_s=frame.stamp_s,
+                            depth=shape.mean_depth_m)
         return Observation(est, depth, mask, shape, disp, found)
 
     def estimate(self, frame: TactileFrame) -> CableEstimate:

@@ -1,10 +1,13 @@
-"""Feeling the plug: the contact width rising above the cable's own width.
+"""Feeling the plug: the imprint of something thicker than the cable.
 
-While the gripper slides along the cable the imprint keeps the cable's width; when the plug's
-housing (thicker than the cable) reaches the pad centre the median width over the imprint jumps.
-The detector learns the cable's baseline width from the first frames, follows it slowly while
-nothing is detected (the width changes a little with the grip force), and reports the plug once
-the width stays above the baseline by both a ratio and a margin for a few frames in a row.
+While the gripper slides along the cable the imprint keeps the cable's shape; when the plug's
+housing (thicker than the cable) reaches the pad centre the imprint widens. The width alone also
+grows with the grip force (a cylinder of radius r pressed a depth d leaves a strip of width
+``2 sqrt(2 r d)``), so the detector watches the imprint's radius of curvature,
+``width**2 / (8 depth)``, which depends on the body's thickness and hardly on the force.
+It learns the cable's baseline from the first good frames, follows it slowly while nothing is
+detected, and reports the plug once the radius stays above the baseline by both a ratio and a
+margin for a few frames in a row.
 """
 
 from __future__ import annotations
@@ -16,7 +19,19 @@ import numpy as np
 
 from cabletree.types import CableEstimate
 
-__all__ = ["PlugDetector", "PlugParams"]
+__all__ = ["PlugDetector", "PlugParams", "imprint_radius"]
+
+
+def imprint_radius(estimate: CableEstimate) -> float:
+    """Radius of curvature of the pressed body seen in an estimate, metres (0 if unknown).
+
+    For a parabolic indentation profile cut at a fixed fraction of its depth, the measured
+    width and mean depth give the true radius times a constant, so only ratios of this value
+    are meaningful.
+    """
+    if not estimate.valid or estimate.depth <= 0.0:
+        return 0.0
+    return estimate.width ** 2 / (8.0 * estimate.depth)
 
 
 @dataclass(frozen=True)
@@ -24,14 +39,15 @@ class PlugParams:
     """Plug detection thresholds.
 
     Args:
-        ratio: the width must exceed the baseline times this ...
+        ratio: the imprint radius must exceed the baseline times this ...
         margin_m: ... and the baseline plus this.
-        baseline_frames: valid frames that set the initial baseline (their median).
-        confirm_frames: consecutive wide frames needed (one noisy frame is not a plug).
-        follow: weight of a new narrow frame in the running baseline.
+        baseline_frames: good frames that set the initial baseline (their median).
+        confirm_frames: consecutive frames above the threshold needed (one noisy frame is not
+            a plug).
+        follow: weight of a new frame below the threshold in the running baseline.
     """
 
-    ratio: float = 1.35
+    ratio: float = 1.5
     margin_m: float = 0.5e-3
     baseline_frames: int = 8
     confirm_frames: int = 2
@@ -42,50 +58,52 @@ class PlugDetector:
     """A stateful plug detector over a stream of :class:`CableEstimate`.
 
     Args:
-        params: thresholds.
+        params: thresholds (default: :class:`PlugParams`'s).
     """
 
-    def __init__(self, params: PlugParams = PlugParams()):
-        self.params = params
+    def __init__(self, params: PlugParams | None = None):
+        self.params = params or PlugParams()
         self.reset()
 
     def reset(self) -> None:
         """Start over: forget the baseline and any detection."""
         self._first: deque[float] = deque(maxlen=self.params.baseline_frames)
-        self.baseline_width_m: float | None = None
+        self.baseline_m: float | None = None
         self._run = 0
         self.detected = False
 
     def threshold_m(self) -> float:
-        """Width above which a frame counts as wide (inf before the baseline is known)."""
-        if self.baseline_width_m is None:
+        """Imprint radius above which a frame counts (inf before the baseline is known)."""
+        if self.baseline_m is None:
             return float("inf")
-        b = self.baseline_width_m
+        b = self.baseline_m
         return max(self.params.ratio * b, b + self.params.margin_m)
 
     def update(self, estimate: CableEstimate) -> bool:
         """Feed one estimate.
 
         Args:
-            estimate: the newest frame's estimate; invalid ones are skipped.
+            estimate: the newest frame's estimate; invalid or poor-quality ones are skipped.
 
         Returns:
             True once the plug has been felt (and from then on, until :meth:`reset`).
         """
         if self.detected or not estimate.valid or estimate.quality <= 0.0:
             return self.detected
-        w = float(estimate.width)
-        if self.baseline_width_m is None:
-            self._first.append(w)
-            if len(self._first) == self.params.baseline_frames:
-                self.baseline_width_m = float(np.median(self._first))
+        r = imprint_radius(estimate)
+        if r <= 0.0:
             return False
-        if w > self.threshold_m():
+        if self.baseline_m is None:
+            self._first.append(r)
+            if len(self._first) == self.params.baseline_frames:
+                self.baseline_m = float(np.median(self._first))
+            return False
+        if r > self.threshold_m():
             self._run += 1
             if self._run >= self.params.confirm_frames:
                 self.detected = True
         else:
             self._run = 0
             f = self.params.follow
-            self.baseline_width_m = (1.0 - f) * self.baseline_width_m + f * w
+            self.baseline_m = (1.0 - f) * self.baseline_m + f * r
         return self.detected
