@@ -29,6 +29,7 @@ itself after ``--lifetime-s`` seconds or when its parent process disappears.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -397,18 +398,14 @@ class Emulator:
             with self.clients_lock:
                 if conn in self.clients:
                     self.clients.remove(conn)
-            try:
+            with contextlib.suppress(OSError):
                 conn.close()
-            except OSError:
-                pass
 
     def drop_clients(self) -> None:
         with self.clients_lock:
             for c in self.clients:
-                try:
+                with contextlib.suppress(OSError):
                     c.shutdown(socket.SHUT_RDWR)
-                except OSError:
-                    pass
                 c.close()
             self.clients.clear()
 
@@ -662,10 +659,8 @@ class EmulatorProcess:
 
     def kill(self) -> None:
         """End the child process (idempotent)."""
-        try:
+        with contextlib.suppress(OSError):
             self._sock.close()
-        except OSError:
-            pass
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait(timeout=5.0)

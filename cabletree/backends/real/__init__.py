@@ -1,1 +1,51 @@
-"""The hardware backend: UR5 via ur_rtde, Dynamixel grippers, GelSight cameras (DESIGN §12)."""
+"""The hardware backend: UR5 via ur_rtde, Dynamixel grippers, GelSight cameras (DESIGN §12).
+
+``open_real_backend(path)`` is what ``cabletree run --backend real --hardware FILE`` calls.
+"""
+
+from __future__ import annotations
+
+from cabletree.backends.real.arm import URArm, probe_ur
+from cabletree.backends.real.backend import RealBackend
+from cabletree.backends.real.clock import WallClock
+from cabletree.backends.real.config import (
+    ArmConfig,
+    GripperConfig,
+    HardwareConfig,
+    SensorConfig,
+    load_hardware,
+)
+from cabletree.backends.real.gripper import DynamixelGripper
+from cabletree.backends.real.tactile import GelSightCamera
+
+__all__ = [
+    "ArmConfig",
+    "DynamixelGripper",
+    "GelSightCamera",
+    "GripperConfig",
+    "HardwareConfig",
+    "RealBackend",
+    "SensorConfig",
+    "URArm",
+    "WallClock",
+    "load_hardware",
+    "open_real_backend",
+    "probe_ur",
+]
+
+
+def open_real_backend(hardware_file: str) -> RealBackend:
+    """Validate a hardware file and connect to the robot it describes.
+
+    Args:
+        hardware_file: path of the hardware YAML file.
+
+    Returns:
+        The connected backend (use it as a context manager).
+
+    Raises:
+        ConfigError: the file is invalid.
+        HardwareError: the robot (named by its host) or another part is unreachable; bounded
+            by ``arm.connect_timeout_s`` per connection step.
+    """
+    return RealBackend.from_file(hardware_file)

@@ -19,6 +19,7 @@ Facts this module is built around (measured with ur_rtde 1.6.5 against the emula
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import struct
@@ -255,10 +256,8 @@ class URArm(Arm):
     def _disconnect(self) -> None:
         for iface in (self._control, self._receive):
             if iface is not None:
-                try:
+                with contextlib.suppress(RuntimeError):
                     iface.disconnect()
-                except RuntimeError:
-                    pass
 
     def _close(self) -> None:
         if self._closed:
