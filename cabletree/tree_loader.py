@@ -765,9 +765,10 @@ class TreeSet:
         """Build a tree as py_trees behaviours, ports wired.
 
         Args:
-            context: the :class:`~cabletree.skills.context.RobotContext` behaviours act through;
-                None builds a tree for showing only (it cannot be ticked). With a context that
-                has a backend, every behaviour's skills must be available.
+            context: the :class:`~cabletree.skills.context.RobotContext` behaviours act through
+                (its backend may be attached later, before ticking); None builds a tree for
+                showing only (it cannot be ticked). With a context, every behaviour's skills
+                must be available.
             name: the tree to build (default: :attr:`main`).
 
         Returns:
@@ -805,9 +806,11 @@ class _Builder:
         self.trees = trees
         self.context = context
         self.problems: list[Problem] = []
-        backend = getattr(context, "backend", None)
-        self.now: Callable[[], float] | None = backend.clock.now if backend is not None else None
-        self.check_skills = backend is not None
+        # The backend may be attached to the context after building (so a run can refuse a
+        # tree before opening the robot): read the clock through the context, lazily.
+        self.now: Callable[[], float] | None = (
+            (lambda: context.backend.clock.now()) if context is not None else None)
+        self.check_skills = context is not None
         self._namespaces: set[str] = set()
         self._counter = itertools.count()
 

@@ -1,0 +1,197 @@
+"""``cabletree run | check | show | list``: task trees from the command line (DESIGN §10)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from cabletree.errors import CabletreeError, Location, TreeError
+
+__all__ = ["add_parser"]
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``run``, ``check``, ``show`` and ``list``."""
+    from cabletree.backends.factory import BACKENDS
+    from cabletree.skills.context import CONTROLLERS
+
+    p = subparsers.add_parser(
+        "run", help="run a task tree on the simulator or the robot",
+        description="Load and validate a task tree, open the backend, tick the tree at the "
+        "control rate until it ends, bring the robot to a safe stop and print a summary. "
+        "Exit 0 on success, 1 when the task failed or timed out, 2 on a user error, "
+        "130 on Ctrl-C.")
+    p.add_argument("tree", help="tree file (YAML)")
+    p.add_argument("--tree-name", metavar="NAME", help="tree of the file to run (default: main)")
+    p.add_argument("--backend", choices=BACKENDS, default="sim", help="default: sim")
+    p.add_argument("--cable", default="headphone", metavar="NAME|FILE",
+                   help="cable preset or cable file (default: headphone)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="lqr",
+                   help="pose controller for following (default: lqr)")
+    p.add_argument("--speed", type=float, default=0.025, metavar="M_S",
+                   help="following speed, m/s (default: 0.025)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode (default: 0)")
+    p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (sim)")
+    p.add_argument("--hardware", metavar="FILE", help="hardware configuration (real backend)")
+    p.add_argument("--max-time", type=float, default=600.0, metavar="S",
+                   help="stop after this much backend time (default: 600 s)")
+    p.add_argument("--log", metavar="DIR", help="write a run log (ticks + summary) to DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_run)
+
+    p = subparsers.add_parser(
+        "check", help="validate tree files",
+        description="Validate tree files and everything they import. Exit 0, or 2 with one "
+        "'file:line:col: message' line per problem.")
+    p.add_argument("trees", nargs="+", metavar="TREE", help="tree files")
+    p.set_defaults(func=_check)
+
+    p = subparsers.add_parser("show", help="print a tree (ascii, or Graphviz dot)",
+                              description="Print a validated tree as ascii art or as dot.")
+    p.add_argument("tree", help="tree file")
+    p.add_argument("--tree-name", metavar="NAME", help="tree of the file (default: main)")
+    p.add_argument("--dot", action="store_true", help="print Graphviz dot instead")
+    p.set_defaults(func=_show)
+
+    p = subparsers.add_parser("list", help="the registered behaviours, their params and ports",
+                              description="The behaviours tree files can name.")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_list)
+
+
+# ----------------------------------------------------------------------------- check / show
+
+
+def _check(args: argparse.Namespace) -> int:
+    from cabletree.tree_loader import load_trees
+
+    problems: list[tuple[Location, str]] = []
+    for path in args.trees:
+        try:
+            trees = load_trees(path)
+            for name in trees.trees:  # a dry build catches constants passed through subtrees
+                trees.build(None, name)
+        except TreeError as exc:
+            problems.extend(exc.problems)
+            continue
+        main = f", main '{trees.main}'" if trees.main else ""
+        print(f"{path}: ok ({len(trees.trees)} trees{main})")
+    if problems:
+        raise TreeError(problems)
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    import py_trees
+
+    from cabletree.tree_loader import load_trees
+
+    root = load_trees(args.tree).build(None, args.tree_name)
+    if args.dot:
+        print(py_trees.display.dot_tree(root).to_string())
+    else:
+        print(py_trees.display.ascii_tree(root), end="")
+    return 0
+
+
+# ----------------------------------------------------------------------------- list
+
+
+def _list(args: argparse.Namespace) -> int:
+    from cabletree.behaviours import registry
+    from cabletree.tree_loader import COMPOSITES, DECORATORS
+
+    specs = [registry.get(n) for n in registry.names()]
+    if args.json:
+        print(json.dumps({
+            "behaviours": [s.to_json() for s in specs],
+            "composites": {k: [o.name for o in v] for k, v in COMPOSITES.items()},
+            "decorators": {k: [o.name for o in v] for k, v in DECORATORS.items()},
+        }, default=_jsonable))
+        return 0
+    for s in specs:
+        print(f"{s.name} ({s.kind}): {s.doc}")
+        for p in s.params:
+            default = "required" if p.required else f"= {p.default!r}"
+            print(f"    param {p.name}: {p.type_text()} {default}  {p.doc}")
+        for port in s.ports():
+            req = " (required)" if port.must_be_wired else ""
+            print(f"    port  {port.direction:<3} {port.name}: "
+                  f"{registry.type_name(port.info.data_type)}{req}  {port.info.description}")
+        if s.skills:
+            print(f"    skills: {', '.join(s.skills)}")
+    print("composites: " + ", ".join(COMPOSITES) + "; decorators: " + ", ".join(DECORATORS))
+    return 0
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return list(value)
+    return str(value)
+
+
+# ----------------------------------------------------------------------------- run
+
+
+def _run(args: argparse.Namespace) -> int:
+    from cabletree.backends.factory import open_backend
+    from cabletree.cables import load_cable
+    from cabletree.errors import ConfigError
+    from cabletree.runlog import RunLog
+    from cabletree.runner import run_tree
+    from cabletree.skills.context import RobotContext, RunConfig
+    from cabletree.tree_loader import load_trees
+
+    if not (args.speed > 0):
+        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    trees = load_trees(args.tree)
+    cable = load_cable(args.cable)
+    config = RunConfig(controller=args.controller, speed_m_s=args.speed, cable=cable,
+                       seed=args.seed)
+    context = RobotContext(None, config)
+    # Build before opening the robot: a tree whose skills are missing is refused up front.
+    root = trees.build(context, args.tree_name)
+    name = args.tree_name or trees.main or ""
+    log = None
+    if args.log:
+        log = RunLog(args.log, meta={"tree": args.tree, "tree_name": name, "cable": cable.name,
+                                     "seed": args.seed, "controller": args.controller,
+                                     "speed_m_s": args.speed, "backend": args.backend,
+                                     "argv": sys.argv[1:]})
+    with open_backend(args.backend, cable=cable, seed=args.seed, gui=args.gui,
+                      hardware=args.hardware) as backend:
+        context.backend = backend
+        result = run_tree(root, context, max_time_s=args.max_time, log=log, tree_name=name)
+    if log is not None:
+        log.close()
+    if result.exception is not None and not isinstance(result.exception, CabletreeError):
+        raise result.exception  # a bug, not a user error: keep its traceback
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        _print_summary(result)
+    if result.exception is not None:
+        raise result.exception  # a user-level error (safety stop, hardware): exit 2
+    return {"success": 0, "interrupted": 130}.get(result.status, 1)
+
+
+def _print_summary(result: Any) -> None:
+    def fmt(value: Any, unit: str = "", digits: int = 3) -> str:
+        if value is None:
+            return "-"
+        if isinstance(value, float):
+            return f"{value:.{digits}f}{unit}"
+        return f"{value}{unit}"
+
+    print(f"{result.tree or 'tree'}: {result.status.upper()} after {result.sim_time_s:.2f} s "
+          f"(backend clock), {result.wall_time_s:.2f} s wall, {result.ticks} ticks")
+    print(f"  cable {result.cable}, controller {result.controller}, seed {result.seed}")
+    print(f"  followed fraction {fmt(result.followed_fraction)}, regrasps {result.regrasps}, "
+          f"emergency regrasps {result.emergency_regrasps}")
+    print(f"  distance per regrasp {fmt(result.distance_per_regrasp_m, ' m')}, mean speed "
+          f"{fmt(result.mean_speed_m_s, ' m/s', 4)}")
+    print(f"  plug detected {result.plug_detected}, inserted {fmt(result.inserted)}")
+    if result.error:
+        print(f"  error: {result.error}")

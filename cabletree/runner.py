@@ -1,0 +1,240 @@
+"""Ticking a task tree on the robot: at the control rate, on the backend clock, ending safe.
+
+:func:`run_tree` ticks until the root returns SUCCESS or FAILURE, the time limit passes, an
+exception is raised or the user presses Ctrl-C. In every case it then interrupts the tree (so
+running behaviours stop their skills), stops the skills and brings the backend to its safe
+state (arm stopped, grippers holding), and returns a :class:`RunResult` with the summary
+fields of ``cabletree run --json`` (DESIGN §10, §11).
+
+Metrics from the simulator's ground truth (``followed_fraction``, ``inserted``) are read here,
+from ``backend.truth`` when the backend has one -- never by behaviours or skills. Counts
+(regrasps, plug detected) come from :class:`~cabletree.skills.context.RunStats`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import py_trees
+from py_trees.common import Status
+
+from cabletree.backends.base import Rate
+from cabletree.runlog import RunLog
+from cabletree.skills.context import RobotContext
+
+__all__ = ["RunResult", "run_tree", "truth_metrics"]
+
+
+@dataclass
+class RunResult:
+    """The outcome of one run (the ``cabletree run --json`` object).
+
+    Attributes:
+        status: ``"success"``, ``"failure"``, ``"timeout"``, ``"interrupted"`` or ``"error"``.
+        followed_fraction: cable length that passed through the moving gripper / total length
+            (sim ground truth; None without it).
+        regrasps: regular regrasps completed.
+        emergency_regrasps: emergency regrasps completed.
+        distance_per_regrasp_m: length followed per grasp (regrasps + 1 grasps), or None.
+        mean_speed_m_s: length followed / time spent following, or None.
+        plug_detected: the robot felt the plug.
+        inserted: plug seated (sim ground truth when available, else the skill's judgement;
+            None when no insertion was attempted or known).
+        sim_time_s: backend-clock time the run took.
+        wall_time_s: wall-clock time the run took.
+        seed: the run's seed.
+        cable: the cable's name, if known.
+        controller: the pose controller asked for.
+        tree: the tree that ran.
+        ticks: how many times the tree was ticked.
+        error: what went wrong, for status ``"error"``.
+    """
+
+    status: str
+    followed_fraction: float | None = None
+    regrasps: int = 0
+    emergency_regrasps: int = 0
+    distance_per_regrasp_m: float | None = None
+    mean_speed_m_s: float | None = None
+    plug_detected: bool = False
+    inserted: bool | None = None
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    seed: int = 0
+    cable: str | None = None
+    controller: str = ""
+    tree: str = ""
+    ticks: int = 0
+    error: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+    exception: BaseException | None = field(default=None, repr=False, compare=False)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON-able summary (without the exception object)."""
+        out = asdict(self)
+        out.pop("exception")
+        for key, value in out.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                out[key] = None
+        return out
+
+
+def _read(truth: Any, *names: str) -> Any:
+    """The first of ``names`` the truth object has, called if it is a method."""
+    for name in names:
+        value = getattr(truth, name, None)
+        if value is not None:
+            return value() if callable(value) else value
+    return None
+
+
+def truth_metrics(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
+    """Ground-truth metrics of a sim run: followed fraction and length, plug seated.
+
+    Reads ``backend.truth`` (sim only) for ``followed_fraction`` or
+    ``followed_arc_length_m``, and ``plug_seated`` or ``inserted``.
+
+    Args:
+        backend: the backend (real backends have no ``truth``: all values None).
+        cable_length_m: the cable's length, to turn an arc length into a fraction.
+
+    Returns:
+        ``{"followed_fraction", "followed_m", "inserted"}``, each None when unknown.
+    """
+    truth = getattr(backend, "truth", None)
+    out: dict[str, Any] = {"followed_fraction": None, "followed_m": None, "inserted": None}
+    if truth is None:
+        return out
+    fraction = _read(truth, "followed_fraction")
+    length = _read(truth, "followed_arc_length_m")
+    if fraction is None and length is not None and cable_length_m:
+        fraction = float(length) / cable_length_m
+    if length is None and fraction is not None and cable_length_m:
+        length = float(fraction) * cable_length_m
+    out["followed_fraction"] = None if fraction is None else float(fraction)
+    out["followed_m"] = None if length is None else float(length)
+    seated = _read(truth, "plug_seated", "inserted")
+    out["inserted"] = None if seated is None else bool(seated)
+    return out
+
+
+def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
+                 t: float) -> dict[str, Any]:
+    backend = context.backend
+    tip = tree.tip()
+    record: dict[str, Any] = {"t": t, "status": tree.root.status.value,
+                              "tip": tip.name if tip is not None else ""}
+    if backend is not None:
+        record["tcp"] = backend.arm.tcp_pose().to_array()
+        record["moving_width_m"] = backend.moving_gripper.width()
+    return record
+
+
+def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
+             max_time_s: float | None = None, log: RunLog | None = None,
+             tree_name: str = "") -> RunResult:
+    """Tick a tree at ``context.config.control_rate_hz`` on the backend clock until it ends.
+
+    Args:
+        root: the tree, built with ``context`` (see :mod:`cabletree.tree_loader`).
+        context: the robot context (with a backend).
+        max_time_s: stop with status ``"timeout"`` after this much backend time (None: never).
+        log: a run log receiving one record per tick and the summary.
+        tree_name: the tree's name for the summary.
+
+    Returns:
+        The run's result. The backend is in its safe state (arm stopped, grippers holding).
+    """
+    backend = context.backend
+    if backend is None:
+        raise ValueError("run_tree needs a context with a backend")
+    config = context.config
+    clock = backend.clock
+    tree = py_trees.trees.BehaviourTree(root)
+    wall_start = time.perf_counter()
+    t0 = clock.now()
+    status = "error"
+    error: str | None = None
+    exception: BaseException | None = None
+    ticks = 0
+    try:
+        tree.setup()
+        rate = Rate(clock, config.control_rate_hz)
+        while True:
+            tree.tick()
+            ticks += 1
+            if log is not None:
+                log.tick(_tick_record(tree, context, clock.now() - t0))
+            if root.status == Status.SUCCESS:
+                status = "success"
+                break
+            if root.status == Status.FAILURE:
+                status = "failure"
+                break
+            if max_time_s is not None and clock.now() - t0 >= max_time_s:
+                status = "timeout"
+                break
+            rate.sleep()
+    except KeyboardInterrupt:
+        status = "interrupted"
+    except Exception as exc:  # any fault: make the robot safe first, then report
+        status, exception = "error", exc
+        error = f"{type(exc).__name__}: {exc}"
+    finally:
+        problems = _make_safe(tree, context)
+        if problems and error is None and status != "interrupted":
+            error = "; ".join(problems)
+    result = _summary(context, status, ticks, clock.now() - t0,
+                      time.perf_counter() - wall_start, tree_name)
+    result.error, result.exception = error, exception
+    if log is not None:
+        log.summary(result.to_json())
+    return result
+
+
+def _make_safe(tree: py_trees.trees.BehaviourTree, context: RobotContext) -> list[str]:
+    """Interrupt the tree, stop the skills, stop the robot; every step tried, faults listed."""
+    problems: list[str] = []
+    assert context.backend is not None
+    for what, action in (("interrupting the tree", tree.interrupt),
+                         ("stopping the skills", context.stop_all),
+                         ("bringing the robot to a safe stop", context.backend.safe_stop)):
+        try:
+            action()
+        except Exception as exc:  # the robot must still be made safe
+            problems.append(f"{what} failed: {type(exc).__name__}: {exc}")
+    return problems
+
+
+def _summary(context: RobotContext, status: str, ticks: int, sim_time_s: float,
+             wall_time_s: float, tree_name: str) -> RunResult:
+    config, stats = context.config, context.stats
+    cable = config.cable
+    truth = truth_metrics(context.backend, cable.length_m if cable is not None else None)
+    distance = truth["followed_m"]
+    if distance is None and stats.follow_distance_m > 0:
+        distance = stats.follow_distance_m
+    grasps = 1 + stats.regrasps + stats.emergency_regrasps
+    inserted = truth["inserted"] if truth["inserted"] is not None else stats.inserted
+    return RunResult(
+        status=status,
+        followed_fraction=truth["followed_fraction"],
+        regrasps=stats.regrasps,
+        emergency_regrasps=stats.emergency_regrasps,
+        distance_per_regrasp_m=None if distance is None else distance / grasps,
+        mean_speed_m_s=(distance / stats.follow_time_s
+                        if distance is not None and stats.follow_time_s > 0 else None),
+        plug_detected=stats.plug_detected,
+        inserted=inserted,
+        sim_time_s=sim_time_s,
+        wall_time_s=wall_time_s,
+        seed=config.seed,
+        cable=cable.name if cable is not None else None,
+        controller=config.controller,
+        tree=tree_name,
+        ticks=ticks,
+        extra=dict(stats.extra),
+    )
