@@ -30,6 +30,8 @@ class ContactParams:
         min_pixels: fewer contact pixels than this is no contact (noise specks).
         quality_area_m2: contact area from which the imprint is good (S = 1).
         width_bin_m: length of the slices along the axis in which the width is measured.
+        centre_window_m: the width is the median over the slices within this distance (along
+            the axis) of the axis point nearest the pad centre.
     """
 
     min_depth_m: float = 0.03e-3
@@ -38,6 +40,7 @@ class ContactParams:
     min_pixels: int = 30
     quality_area_m2: float = 4e-6
     width_bin_m: float = 0.5e-3
+    centre_window_m: float = 2e-3
 
 
 @dataclass(frozen=True)
@@ -49,9 +52,10 @@ class ContactShape:
         theta: axis angle to sensor X, radians in ``(-pi/2, pi/2]``.
         centroid_m: ``(x, y)`` centroid of the region, metres.
         area_m2: region area.
-        width_m: median extent across the axis over the slices along it.
+        width_m: extent across the axis near the pad centre (median over slices); 0 when the
+            region does not reach the pad centre's slices.
         max_depth_m: deepest indentation in the region.
-        mean_depth_m: mean indentation over the region.
+        mean_depth_m: mean indentation over the slices the width is measured in.
         valid: False when there is no contact.
     """
 
@@ -87,7 +91,8 @@ def contact_mask(depth_m: np.ndarray, params: ContactParams = ContactParams()) -
     """
     peak = float(depth_m.max())
     mask = (depth_m > max(params.min_depth_m, params.depth_fraction * peak)).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
     if n <= 2:
         return mask.astype(bool)
     # drop noise specks, keep every sizeable piece (a bent cable may leave two)
@@ -134,28 +139,41 @@ def measure_contact(depth_m: np.ndarray, step_m: float,
     c, s = math.cos(theta), math.sin(theta)
     along = dx * c + dy * s
     bin_m = max(params.width_bin_m, step_m)
-    idx = np.floor((along - along.min()) / bin_m).astype(np.int64)
+    lo = float(along.min())
+    idx = ((along - lo) * (1.0 / bin_m)).astype(np.int64)
     counts = np.bincount(idx)
-    nonzero = counts[counts > 0]
-    full = counts >= 0.8 * float(np.median(nonzero))
+    full = counts >= 0.8 * float(np.median(counts[counts > 0]))
     # Refine the axis by a line through the slices' mid-points: the frame clips the imprint
     # obliquely, which tilts the plain PCA axis by ~(width/length)^2 * tan(theta).
-    if full.sum() >= 3:
+    if np.count_nonzero(full) >= 3:
         across = dy * c - dx * s
-        mid = np.bincount(idx, weights=across)[full] / counts[full]
-        at = (np.nonzero(full)[0] + 0.5) * bin_m + float(along.min())
-        slope, offset = np.polyfit(at, mid, 1, w=np.sqrt(counts[full]))
+        wgt = counts[full].astype(float)
+        mid = np.bincount(idx, weights=across)[full] / wgt
+        at = (np.flatnonzero(full) + 0.5) * bin_m + lo
+        wsum = wgt.sum()
+        am, mm = (wgt @ at) / wsum, (wgt @ mid) / wsum
+        var = wgt @ ((at - am) ** 2)
+        slope = float(wgt @ ((at - am) * (mid - mm)) / var) if var > 0 else 0.0
+        offset = float(mm - slope * am)
         cx, cy = cx - offset * s, cy + offset * c
         theta = wrap_half_turn(theta + math.atan(slope))
         c, s = math.cos(theta), math.sin(theta)
     # where the axis crosses x = 0; |theta| near pi/2 has no such crossing, keep the centroid
     y0 = cy - cx * s / c if abs(c) > 1e-3 else cy
-    area = n * step_m * step_m
-    # the end slices are cut by the frame or the imprint's rounded ends: measure inside them
-    inner = counts[1:-1] if counts.size > 2 else counts
-    inner = inner[inner > 0]
-    width = float(np.median(inner)) * step_m * step_m / bin_m if inner.size else 0.0
+    # width and depth in slices across the axis around the point nearest the pad centre: that
+    # is what lies between the fingers, and it changes when the plug housing gets there
+    half = params.centre_window_m
+    nb = max(round(2.0 * half / bin_m), 1)
+    at_centre = (x - cx) * c + (y - cy) * s + (cx * c + cy * s) + half
+    near = (at_centre >= 0.0) & (at_centre < nb * bin_m)
+    width = 0.0
+    mean_depth = 0.0
+    if near.any():
+        slice_counts = np.bincount((at_centre[near] * (1.0 / bin_m)).astype(np.int64),
+                                   minlength=nb)[:nb]
+        width = float(np.median(slice_counts)) * step_m * step_m / bin_m
+        mean_depth = float(depth_m[rows[near], cols[near]].mean())
     inside = depth_m[rows, cols]
-    return ContactShape(y=y0, theta=theta, centroid_m=(cx, cy), area_m2=area, width_m=width,
-                        max_depth_m=float(inside.max()), mean_depth_m=float(inside.mean()),
-                        valid=True)
+    return ContactShape(y=y0, theta=theta, centroid_m=(cx, cy), area_m2=n * step_m * step_m,
+                        width_m=width, max_depth_m=float(inside.max()),
+                        mean_depth_m=mean_depth, valid=True)

@@ -68,7 +68,9 @@ def markers_from_mask(mask: np.ndarray, params: MarkerParams = MarkerParams()) -
     Returns:
         ``N x 2`` float array of ``(column, row)`` pixel centroids, sorted by row then column.
     """
-    _, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    # Grana's block-based labelling computes the statistics ~2x faster than the default
+    _, _, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
+        mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
     area = stats[1:, cv2.CC_STAT_AREA]
     keep = (area >= params.min_area_px) & (area <= params.max_area_px)
     pts = centroids[1:][keep]

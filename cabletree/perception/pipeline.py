@@ -65,17 +65,24 @@ class TactilePipeline:
         baseline_quantile: the untouched gel's depth is taken as this quantile of the depth
             map (the imprint covers well under this fraction of the pad).
         fill_px: side of the window whose unmasked pixels fill the slopes under a marker.
+        flatten_m: side of the square window of the morphological top-hat that takes the
+            untouched gel as depth zero; wider than the widest imprint (the plug housing, a
+            7 mm cable at full load). None: use ``baseline_quantile`` instead.
     """
 
     def __init__(self, calibration: Calibration, contact: ContactParams | None = None,
                  markers: MarkerParams | None = _DEFAULT_MARKERS, baseline_quantile: float = 0.3,
-                 fill_px: int = 7):
+                 fill_px: int = 7, flatten_m: float | None = 6.5e-3):
         self.calibration = calibration
         self.contact_params = contact or ContactParams()
         self.marker_params = markers or MarkerParams()
         self.track_markers = markers is not None
         self.baseline_quantile = baseline_quantile
         self.fill_px = fill_px
+        self._flatten = None
+        if flatten_m:
+            k = 2 * round(flatten_m / calibration.step_m / 2) + 1
+            self._flatten = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         h, w = calibration.reference_small.shape[:2]
         self._solver = PoissonSolver(h, w)
         ref_mask = marker_mask(calibration.reference, self.marker_params)
@@ -116,6 +123,13 @@ class TactilePipeline:
             filled = cv2.boxFilter(g, -1, k, normalize=False) / weight
             np.copyto(g, filled, where=hidden)
         depth = self._solver.solve(gx, gy, cal.step_m)
+        if self._flatten is not None:
+            # A small bias of the slopes integrates into a broad step or tilt across the pad
+            # (the two sides of a cable that crosses the frame need not meet); the imprint is
+            # narrower than the window, so the top-hat keeps it and drops the step.
+            depth -= cv2.morphologyEx(depth, cv2.MORPH_OPEN, self._flatten,
+                                      borderType=cv2.BORDER_REPLICATE)
+            return depth
         sample = depth[::3, ::3].ravel()
         q = int(self.baseline_quantile * (sample.size - 1))
         depth -= np.partition(sample, q)[q]
