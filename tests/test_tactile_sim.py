@@ -380,3 +380,25 @@ def test_extra_noise_adds_in_quadrature():
     sensor = SimTactileSensor("moving", PadContact, clock, extra_noise_sigma=10.0)
     d = sensor.read().image.astype(float) - sensor.reference().image
     assert 11.0 < d.std() < 13.5  # sqrt(7^2 + 10^2) = 12.2, plus the reference's noise
+
+
+@pytest.mark.parametrize(("theta_deg", "bend_per_m"), [(0.0, 0.0), (30.0, 0.0), (-50.0, 0.0),
+                                                       (10.0, 10.0), (80.0, -10.0)])
+def test_fast_graph_height_matches_segment_stamping(theta_deg, bend_per_m):
+    # the one-pass height of a cable crossing the frame against the per-segment exact profile
+    from cabletree.backends.pybullet import tactile
+
+    r = GelSightRenderer(markers=(0, 0))
+    s = np.linspace(-0.02, 0.02, 161)
+    th = math.radians(theta_deg)
+    pts = np.stack([s * math.cos(th) - 0.5 * bend_per_m * s ** 2 * math.sin(th),
+                    0.001 + s * math.sin(th) + 0.5 * bend_per_m * s ** 2 * math.cos(th)], 1)
+    body = r._contact_body(PadContact(pts, np.full(len(s), CABLE_R), 1.5, (0, 0), True))
+    fast = tactile._graph_height(body, GEOM, 0, 120, 0, 160)
+    assert fast is not None
+    exact = np.zeros_like(fast)
+    for seg in body.segments:
+        tactile._stamp_segment(exact, seg, 0, 0, 0)
+    peak = exact.max()
+    assert peak > 3.0  # pixels of indentation: a real imprint
+    assert np.abs(fast - exact).max() < 0.05 * peak

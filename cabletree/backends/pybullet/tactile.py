@@ -40,7 +40,7 @@ from scipy.optimize import brentq
 from cabletree.backends.base import Clock, TactileSensor
 from cabletree.types import BallPress, PadContact, SensorGeometry, TactileFrame
 
-__all__ = ["GelModel", "GelSightRenderer", "SimTactileSensor"]
+__all__ = ["GelModel", "GelSightRenderer", "SimTactileSensor", "render_time_ms"]
 
 _LUT_SIZE = 257
 _LUT_MAX_SLOPE = 3.0
@@ -73,6 +73,16 @@ class GelModel:
 
 _DEFAULT_GEOMETRY = SensorGeometry()
 _DEFAULT_GEL = GelModel()
+
+
+@dataclass
+class _Body:
+    """The pressed body in full-resolution pixels: vertices, radius and depth at each."""
+
+    uv: np.ndarray
+    r_px: np.ndarray
+    d_px: np.ndarray
+    segments: list[_Segment]
 
 
 @dataclass(frozen=True)
@@ -150,9 +160,9 @@ class GelSightRenderer:
         Returns:
             ``H x W x 3`` uint8 RGB image.
         """
-        segments = self._contact_segments(contact)
-        fx, fy = contact.friction_force_n if segments else (0.0, 0.0)
-        return self._compose(segments, (float(fx), float(fy)), frame_index)
+        body = self._contact_body(contact)
+        fx, fy = contact.friction_force_n if body is not None else (0.0, 0.0)
+        return self._compose(body, (float(fx), float(fy)), frame_index)
 
     def render_ball(self, press: BallPress, frame_index: int | None = None) -> np.ndarray:
         """One image of a ball of known radius pressed into the gel (a calibration frame).
@@ -169,15 +179,18 @@ class GelSightRenderer:
         u, v = self.geometry.to_pixels(press.x_m, press.y_m)
         r = press.radius_m / self.geometry.m_per_px
         d = press.depth_m / self.geometry.m_per_px
+        if d <= 0:
+            return self._compose(None, (0.0, 0.0), frame_index)
         seg = _Segment(float(u), float(v), float(u), float(v), r, r, d, d)
-        return self._compose([seg] if d > 0 else [], (0.0, 0.0), frame_index)
+        body = _Body(np.array([[u, v]], float), np.array([r]), np.array([d]), [seg])
+        return self._compose(body, (0.0, 0.0), frame_index)
 
     def reference(self) -> np.ndarray:
         """The no-contact frame as a user records it: the mean of 8 captures, quantised."""
         if self._reference is None:
             acc = np.zeros(self._base_f.shape, np.float32)
             for i in range(8):
-                acc += self._compose([], (0.0, 0.0), frame_index=-1 - i)
+                acc += self._compose(None, (0.0, 0.0), frame_index=-1 - i)
             self._reference = np.clip(acc / 8.0 + 0.5, 0, 255).astype(np.uint8)
         return self._reference.copy()
 
@@ -235,9 +248,9 @@ class GelSightRenderer:
         Returns:
             ``(M x 2`` pixel positions ``(u, v)``, ``M`` booleans: inside the frame).
         """
-        segments = self._contact_segments(contact)
-        fx, fy = contact.friction_force_n if segments else (0.0, 0.0)
-        pos = self._displaced_markers(segments, (float(fx), float(fy)))
+        body = self._contact_body(contact)
+        fx, fy = contact.friction_force_n if body is not None else (0.0, 0.0)
+        pos = self._displaced_markers(body, (float(fx), float(fy)))
         return pos, self._inside(pos)
 
     # ------------------------------------------------------------------ contact model
@@ -275,10 +288,11 @@ class GelSightRenderer:
             return c_lo  # the gel bottoms out
         return float(brentq(excess, c_lo, r_max, xtol=1e-9))
 
-    def _contact_segments(self, contact: PadContact) -> list[_Segment]:
+    def _contact_body(self, contact: PadContact) -> _Body | None:
+        """The pressed body in pixel units, clipped to the pad's surroundings."""
         c = self._solve_gap(contact)
         if c is None:
-            return []
+            return None
         g = self.geometry
         pts = np.asarray(contact.centreline_m, float).reshape(-1, 2)
         radius = np.broadcast_to(np.asarray(contact.radius_m, float), (len(pts),)).copy()
@@ -286,47 +300,51 @@ class GelSightRenderer:
         u, v = g.to_pixels(pts[:, 0], pts[:, 1])
         uv = np.stack([u, v], axis=1)
         r_px, d_px = radius / g.m_per_px, depth / g.m_per_px
+        if len(uv) > 1:
+            # keep the run of vertices whose segments come near the frame
+            reach = float(r_px.max()) + 4.0
+            lo = np.minimum(uv[:-1], uv[1:]) - reach
+            hi = np.maximum(uv[:-1], uv[1:]) + reach
+            near = np.flatnonzero((hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] <= g.width_px)
+                                  & (lo[:, 1] <= g.height_px))
+            if len(near) == 0:
+                return None
+            run = slice(int(near[0]), int(near[-1]) + 2)
+            uv, r_px, d_px = uv[run], r_px[run], d_px[run]
+        if not np.any(d_px > 0):
+            return None
         keep = _simplify(uv, r_px, d_px)
-        uv, r_px, d_px = uv[keep], r_px[keep], d_px[keep]
-        if len(uv) == 1:
-            return [_Segment(uv[0, 0], uv[0, 1], uv[0, 0], uv[0, 1], r_px[0], r_px[0],
-                             d_px[0], d_px[0])] if d_px[0] > 0 else []
-        segs = []
-        for i in range(len(uv) - 1):
-            if d_px[i] <= 0 and d_px[i + 1] <= 0:
-                continue
-            lo = np.minimum(uv[i], uv[i + 1]) - max(r_px[i], r_px[i + 1])
-            hi = np.maximum(uv[i], uv[i + 1]) + max(r_px[i], r_px[i + 1])
-            if hi[0] < 0 or hi[1] < 0 or lo[0] > g.width_px or lo[1] > g.height_px:
-                continue
-            segs.append(_Segment(*(float(x) for x in (uv[i, 0], uv[i, 1], uv[i + 1, 0],
-                                                      uv[i + 1, 1], r_px[i], r_px[i + 1],
-                                                      d_px[i], d_px[i + 1]))))
-        return segs
+        su, sr, sd = uv[keep], r_px[keep], d_px[keep]
+        if len(su) == 1:
+            segs = [_Segment(su[0, 0], su[0, 1], su[0, 0], su[0, 1], sr[0], sr[0], sd[0], sd[0])]
+        else:
+            segs = [_Segment(*(float(x) for x in (su[i, 0], su[i, 1], su[i + 1, 0], su[i + 1, 1],
+                                                  sr[i], sr[i + 1], sd[i], sd[i + 1])))
+                    for i in range(len(su) - 1) if sd[i] > 0 or sd[i + 1] > 0]
+        return _Body(uv, r_px, d_px, segs)
 
     # ------------------------------------------------------------------ image formation
 
-    def _compose(self, segments: list[_Segment], friction_n: tuple[float, float],
+    def _compose(self, body: _Body | None, friction_n: tuple[float, float],
                  frame_index: int | None) -> np.ndarray:
         img = self._base_u8.copy()
-        if segments:
-            self._shade_contact(img, segments)
+        if body is not None:
+            self._shade_contact(img, body)
         if self.markers[0] and self.markers[1]:
-            self._draw_markers(img, self._displaced_markers(segments, friction_n))
+            self._draw_markers(img, self._displaced_markers(body, friction_n))
         if self.blur:
             cv2.GaussianBlur(img, (3, 3), 0, dst=img)
         if self.noise_sigma > 0:
             self._add_noise(img, frame_index)
         return img
 
-    def _shade_contact(self, img: np.ndarray, segments: list[_Segment]) -> None:
+    def _shade_contact(self, img: np.ndarray, body: _Body) -> None:
         g = self.geometry
         sigma_half = max(self.gel.smoothing_m / g.m_per_px / 2.0, 0.3)
         pad = math.ceil(3 * sigma_half) + 3
-        lo_u = min(min(s.u0, s.u1) - max(s.r0, s.r1) for s in segments)
-        hi_u = max(max(s.u0, s.u1) + max(s.r0, s.r1) for s in segments)
-        lo_v = min(min(s.v0, s.v1) - max(s.r0, s.r1) for s in segments)
-        hi_v = max(max(s.v0, s.v1) + max(s.r0, s.r1) for s in segments)
+        reach = float(body.r_px.max())
+        lo_u, hi_u = body.uv[:, 0].min() - reach, body.uv[:, 0].max() + reach
+        lo_v, hi_v = body.uv[:, 1].min() - reach, body.uv[:, 1].max() + reach
         # half-resolution window (index j <-> full-res column 2 j), padded for the smoothing
         W2, H2 = g.width_px // 2, g.height_px // 2
         j0 = max(math.floor(lo_u / 2) - pad, 0)
@@ -335,9 +353,11 @@ class GelSightRenderer:
         i1 = min(math.ceil(hi_v / 2) + pad + 1, H2)
         if j1 <= j0 or i1 <= i0:
             return
-        height = np.zeros((i1 - i0, j1 - j0), np.float32)
-        for s in segments:
-            _stamp_segment(height, s, i0, j0, pad)
+        height = _graph_height(body, g, i0, i1, j0, j1)
+        if height is None:
+            height = np.zeros((i1 - i0, j1 - j0), np.float32)
+            for s in body.segments:
+                _stamp_segment(height, s, i0, j0, pad)
         if not height.any():
             return
         cv2.GaussianBlur(height, (0, 0), sigma_half, dst=height,
@@ -361,11 +381,12 @@ class GelSightRenderer:
         shaded = cv2.multiply(self._base_f[rows, cols], ratio)
         img[rows, cols] = cv2.convertScaleAbs(shaded)
 
-    def _displaced_markers(self, segments: list[_Segment],
+    def _displaced_markers(self, body: _Body | None,
                            friction_n: tuple[float, float]) -> np.ndarray:
         grid = self._grid
-        if not segments:
+        if body is None or not body.segments or len(grid) == 0:
             return grid.copy()
+        segments = body.segments
         g, gel = self.geometry, self.gel
         s_arr = np.array([[s.u0, s.v0, s.u1, s.v1, s.r0, s.r1, s.d0, s.d1] for s in segments])
         p0, p1 = s_arr[:, 0:2], s_arr[:, 2:4]
@@ -496,6 +517,63 @@ _CROSSTALK = np.array([[1.0, 0.12, 0.08], [0.10, 1.0, 0.14], [0.09, 0.11, 1.0]])
 """How much of each light (columns) each camera channel (rows) sees."""
 
 
+def _graph_height(body: _Body, g: SensorGeometry, i0: int, i1: int, j0: int, j1: int
+                  ) -> np.ndarray | None:
+    """Height window of a cable that crosses the whole frame as a graph v(u) (or u(v)).
+
+    The common case while following: one pass over the window instead of one per segment.
+    The distance to the axis is taken across the local tangent (exact for a straight cable,
+    off by ``kappa s^2 / 2`` for a curved one: below 0.2 px for curvature radii over 0.1 m).
+    Returns None when the cable is not such a graph (it ends on the pad, turns back, or is
+    steeper than 50 degrees to the chosen axis).
+    """
+    uv = body.uv
+    if len(uv) < 2:
+        return None
+    # the ends must lie beyond the frame by more than the contact half-width, or their caps
+    # would show
+    r, d = body.r_px, body.d_px
+    reach = float(np.sqrt(np.maximum(2.0 * r * d - d * d, 0.0)).max()) + 2.0
+    size = (g.width_px, g.height_px)
+    for axis in (0, 1):
+        a, b = uv[:, axis], uv[:, 1 - axis]
+        da = np.diff(a)
+        if not (np.all(da > 1e-9) or np.all(da < -1e-9)):
+            continue
+        if a.min() > -reach or a.max() < size[axis] - 1 + reach:
+            continue
+        slope = np.diff(b) / da
+        if np.abs(slope).max() > 1.2:
+            continue
+        order = slice(None) if da[0] > 0 else slice(None, None, -1)
+        a, b, r, d = a[order], b[order], body.r_px[order], body.d_px[order]
+        slope = slope[order]
+        vert_slope = np.concatenate([slope[:1], 0.5 * (slope[:-1] + slope[1:]), slope[-1:]])
+        if axis == 0:
+            along = 2.0 * np.arange(j0, j1)
+            across = (2.0 * np.arange(i0, i1, dtype=np.float32))[:, None]
+        else:
+            along = 2.0 * np.arange(i0, i1)
+            across = (2.0 * np.arange(j0, j1, dtype=np.float32))[None, :]
+        centre = np.interp(along, a, b).astype(np.float32)
+        cos = (1.0 / np.sqrt(1.0 + np.interp(along, a, vert_slope) ** 2)).astype(np.float32)
+        rr = np.interp(along, a, r).astype(np.float32)
+        dd = np.interp(along, a, d).astype(np.float32)
+        if axis == 0:
+            centre, cos, rr, dd = centre[None, :], cos[None, :], rr[None, :], dd[None, :]
+        else:
+            centre, cos, rr, dd = centre[:, None], cos[:, None], rr[:, None], dd[:, None]
+        s = (across - centre) * cos
+        s *= s
+        np.subtract(rr * rr, s, out=s)
+        np.maximum(s, 0.0, out=s)
+        np.sqrt(s, out=s)
+        s += dd - rr
+        np.maximum(s, 0.0, out=s)
+        return s
+    return None
+
+
 def _stamp_segment(height: np.ndarray, s: _Segment, i0: int, j0: int, pad: int) -> None:
     """Max the indentation of one segment into a half-resolution height window (px units)."""
     r = max(s.r0, s.r1)
@@ -553,7 +631,7 @@ def _mix64(x: int) -> int:
 
 
 def _simplify(uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray,
-              tol_px: float = 0.15) -> np.ndarray:
+              tol_px: float = 0.3) -> np.ndarray:
     """Indices of the vertices to keep: Douglas-Peucker per run of constant radius and depth.
 
     Fewer, longer segments make the height map cheaper; a vertex where the radius or depth
@@ -572,9 +650,69 @@ def _simplify(uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray,
         run = uv[a:b + 1].astype(np.float32).reshape(-1, 1, 2)
         approx = cv2.approxPolyDP(run, tol_px, False).reshape(-1, 2)
         # approxPolyDP returns points, not indices: find them in the run (they are a subset)
-        idx = [a + int(np.argmin(np.sum((uv[a:b + 1] - p) ** 2, axis=1))) for p in approx]
-        keep.extend(idx)
+        gap = np.sum((run.reshape(1, -1, 2) - approx[:, None, :]) ** 2, axis=2)
+        keep.extend((a + np.argmin(gap, axis=1)).tolist())
     return np.unique(np.asarray(keep))
+
+
+def render_time_ms(
+    geometry: SensorGeometry = _DEFAULT_GEOMETRY,
+    markers: tuple[int, int] = (7, 9),
+    frames: int = 300,
+    seed: int = 0,
+    threads: int = 1,
+) -> dict[str, float]:
+    """Time the renderer on a seeded mix of following contacts (for ``bench speed``).
+
+    The contacts are what a pad sees while following: a cable at y within +-4 mm and theta
+    within +-45 degrees, normal force 0.3-3 N, friction up to 1 N, one in ten the plug, one in
+    ten no contact. Times are wall-clock per frame.
+
+    Args:
+        geometry: image size and scale.
+        markers: marker grid.
+        frames: frames to time.
+        seed: chooses the contacts.
+        threads: OpenCV threads during the measurement (1 = one core); restored afterwards.
+
+    Returns:
+        ``median_ms``, ``p90_ms`` and ``mean_ms`` per frame.
+    """
+    import time
+
+    rng = np.random.default_rng([int(seed), 0xBE7C])
+    renderer = GelSightRenderer(geometry, markers, seed=int(seed))
+    contacts = []
+    s = np.linspace(-0.03, 0.03, 61)
+    for _ in range(int(frames)):
+        kind = rng.random()
+        if kind < 0.1:
+            contacts.append(PadContact())
+            continue
+        y0, theta = rng.uniform(-0.004, 0.004), rng.uniform(-math.pi / 4, math.pi / 4)
+        bend = rng.uniform(-8.0, 8.0)  # gentle curvature, 1/m
+        pts = np.stack([s * math.cos(theta) - 0.5 * bend * s ** 2 * math.sin(theta),
+                        y0 + s * math.sin(theta) + 0.5 * bend * s ** 2 * math.cos(theta)], 1)
+        radius = np.full(len(s), 0.00175)
+        if kind > 0.9:
+            radius = np.where(s > rng.uniform(-0.008, 0.008), 0.003, 0.0011)
+        friction = rng.uniform(-1.0, 1.0, 2)
+        contacts.append(PadContact(pts, radius, float(rng.uniform(0.3, 3.0)),
+                                   (float(friction[0]), float(friction[1])), True))
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(int(threads))
+    try:
+        renderer.render(contacts[0], frame_index=0)  # warm caches
+        times = np.empty(len(contacts))
+        for i, contact in enumerate(contacts):
+            t0 = time.perf_counter()
+            renderer.render(contact, frame_index=i)
+            times[i] = time.perf_counter() - t0
+    finally:
+        cv2.setNumThreads(previous)
+    return {"median_ms": float(np.median(times) * 1e3),
+            "p90_ms": float(np.percentile(times, 90) * 1e3),
+            "mean_ms": float(times.mean() * 1e3)}
 
 
 class SimTactileSensor(TactileSensor):
