@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 __all__ = ["MarkerParams", "MarkerTracker", "detect_markers", "marker_mask", "markers_from_mask"]
 
@@ -32,6 +33,8 @@ class MarkerParams:
         max_area_px: largest blob kept (shading of the imprint is larger).
         gate: largest match distance, as a fraction of the marker pitch.
         smoothness: weight of the neighbour-mean term against the previous-frame term.
+        consistent: a matched field whose markers all differ from their neighbours' mean
+            displacement by less than this fraction of the pitch needs no smoothing pass.
     """
 
     block_px: int = 21
@@ -40,6 +43,7 @@ class MarkerParams:
     max_area_px: int = 400
     gate: float = 0.45
     smoothness: float = 1.0
+    consistent: float = 0.1
 
 
 def marker_mask(image: np.ndarray, params: MarkerParams = MarkerParams()) -> np.ndarray:
@@ -153,21 +157,25 @@ class MarkerTracker:
             self.found = np.zeros(ref.shape[0], dtype=bool)
             return self.displacement_px.copy()
         pred = ref + self.displacement_px
-        cost_prev = ((pred[:, None, :] - det[None, :, :]) ** 2).sum(axis=2)
+        cost_prev = cdist(pred, det, "sqeuclidean")
         match = self._assign(det, cost_prev)
         known = match >= 0
         disp = np.zeros_like(ref)
         disp[known] = det[match[known]] - ref[known]
-        # second pass: the smoothness term pulls toward the neighbours' mean displacement
         nbr, has = self._neighbour_mean(disp, known)
-        nbr[~has] = self.displacement_px[~has]
-        smooth_pred = ref + nbr
-        cost = cost_prev + self.params.smoothness * \
-            ((smooth_pred[:, None, :] - det[None, :, :]) ** 2).sum(axis=2)
-        match = self._assign(det, cost / (1.0 + self.params.smoothness))
-        known = match >= 0
-        disp = np.zeros_like(ref)
-        disp[known] = det[match[known]] - ref[known]
+        rough = known & has
+        jump = np.abs(disp[rough] - nbr[rough]).max() if rough.any() else 0.0
+        if not known.all() or jump > self.params.consistent * self.pitch_px:
+            # second pass: the smoothness term pulls toward the neighbours' mean displacement
+            # (skipped when every marker was found and already agrees with its neighbours:
+            # the assignment would not change)
+            nbr[~has] = self.displacement_px[~has]
+            lam = self.params.smoothness
+            cost = (cost_prev + lam * cdist(ref + nbr, det, "sqeuclidean")) / (1.0 + lam)
+            match = self._assign(det, cost)
+            known = match >= 0
+            disp = np.zeros_like(ref)
+            disp[known] = det[match[known]] - ref[known]
         disp = self._fill(disp, known)
         self.displacement_px = disp
         self.found = known

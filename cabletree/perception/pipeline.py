@@ -80,8 +80,9 @@ class TactilePipeline:
         self.baseline_quantile = baseline_quantile
         self.fill_px = fill_px
         self._flatten = None
+        self._pool = 4
         if flatten_m:
-            k = 2 * round(flatten_m / calibration.step_m / 2) + 1
+            k = 2 * round(flatten_m / (calibration.step_m * self._pool) / 2) + 1
             self._flatten = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         h, w = calibration.reference_small.shape[:2]
         self._solver = PoissonSolver(h, w)
@@ -127,13 +128,22 @@ class TactilePipeline:
             # A small bias of the slopes integrates into a broad step or tilt across the pad
             # (the two sides of a cable that crosses the frame need not meet); the imprint is
             # narrower than the window, so the top-hat keeps it and drops the step.
-            depth -= cv2.morphologyEx(depth, cv2.MORPH_OPEN, self._flatten,
-                                      borderType=cv2.BORDER_REPLICATE)
+            depth -= self._gel_level(depth)
             return depth
         sample = depth[::3, ::3].ravel()
         q = int(self.baseline_quantile * (sample.size - 1))
         depth -= np.partition(sample, q)[q]
         return depth
+
+    def _gel_level(self, depth: np.ndarray) -> np.ndarray:
+        """Morphological opening of the depth map on a 4x coarser grid (min-pooled first, so
+        the level never rises above the fine map's), brought back to full size."""
+        h, w = depth.shape
+        f = self._pool
+        coarse = depth[: h - h % f, : w - w % f].reshape(h // f, f, w // f, f).min(axis=(1, 3))
+        level = cv2.morphologyEx(coarse, cv2.MORPH_OPEN, self._flatten,
+                                 borderType=cv2.BORDER_REPLICATE)
+        return cv2.resize(level, (w, h), interpolation=cv2.INTER_LINEAR)
 
     def observe(self, frame: TactileFrame) -> Observation:
         """Run the pipeline on a frame and keep the intermediate results.
