@@ -120,7 +120,7 @@ class SkillCondition(RobotBehaviour):
     Param("width_m", float, 0.0, "finger opening target (below the cable's width)",
           minimum=0.0, maximum=0.1),
     Param("settle_s", float, 0.1, "fingers still this long = grasped", minimum=0.0),
-    Param("timeout_s", float, 2.0, "give up after this long", minimum=0.0),
+    Param("timeout_s", float, 3.0, "give up after this long", minimum=0.0),
     Param("min_object_width_m", float, 0.0005, "settling narrower than this = nothing held",
           minimum=0.0),
 ], skills=["gripper.moving", "gripper.fixed"])
@@ -151,7 +151,7 @@ class GraspCable(SkillAction):
     Param("gripper", str, doc="which gripper (required)", choices=("moving", "fixed")),
     Param("width_m", float, None, "opening target (default: fully open)",
           minimum=0.0, maximum=0.1),
-    Param("timeout_s", float, 2.0, "give up after this long", minimum=0.0),
+    Param("timeout_s", float, 3.0, "give up after this long", minimum=0.0),
 ], skills=["gripper.moving", "gripper.fixed"])
 class OpenGripper(SkillAction):
     """Open a gripper (releasing what it holds); SUCCESS once at the target opening."""
