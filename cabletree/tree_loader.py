@@ -797,6 +797,7 @@ class _Binding:
 
     key: str | None = None
     const: Any = None
+    loc: Location | None = None  # where a constant was written
 
 
 class _Builder:
@@ -884,7 +885,7 @@ class _Builder:
         remappings: dict[str, str] = {}
         for port_name, value in spec.ports.items():
             binding = (self.resolve(value.ref, namespace, scope) if value.ref is not None
-                       else _Binding(const=value.const))
+                       else _Binding(const=value.const, loc=value.loc))
             port = behaviour.port(port_name)
             assert port is not None
             if binding.key is not None:
@@ -897,8 +898,10 @@ class _Builder:
                 continue
             converted, problem = _check_constant(port.info.data_type, binding.const)
             if problem:
-                self.problems.append((value.loc, f"port '{port_name}' of '{spec.target}': "
-                                      f"{problem}"))
+                # Point at the constant as written, which may be a subtree instance's port.
+                via = f" (wired at {value.loc})" if binding.loc not in (None, value.loc) else ""
+                self.problems.append((binding.loc or value.loc, f"port '{port_name}' of "
+                                      f"'{spec.target}'{via}: {problem}"))
                 continue
             key = f"/_constants/c{next(self._counter)}"
             py_trees.blackboard.Blackboard.set(key, converted)
@@ -921,10 +924,11 @@ class _Builder:
             value = spec.ports.get(declared.name)
             if value is None:
                 if declared.default is not None:
-                    inner[declared.name] = _Binding(const=declared.default)
+                    inner[declared.name] = _Binding(const=declared.default, loc=declared.loc)
                 continue  # an unwired output stays local to the instance
             inner[declared.name] = (self.resolve(value.ref, namespace, scope)
-                                    if value.ref is not None else _Binding(const=value.const))
+                                    if value.ref is not None
+                                    else _Binding(const=value.const, loc=value.loc))
         return self.instance(tree, inner_ns, inner, instance_name)
 
 
