@@ -397,7 +397,7 @@ def test_fast_graph_height_matches_segment_stamping(theta_deg, bend_per_m):
     fast = tactile._graph_height(body, GEOM, 0, 120, 0, 160)
     assert fast is not None
     exact = np.zeros_like(fast)
-    for seg in body.segments:
+    for seg in body.segments(tactile._STAMP_TOL_PX):
         tactile._stamp_segment(exact, seg, 0, 0, 0)
     peak = exact.max()
     assert peak > 3.0  # pixels of indentation: a real imprint

@@ -75,14 +75,38 @@ _DEFAULT_GEOMETRY = SensorGeometry()
 _DEFAULT_GEL = GelModel()
 
 
-@dataclass
 class _Body:
-    """The pressed body in full-resolution pixels: vertices, radius and depth at each."""
+    """The pressed body in full-resolution pixels: vertices, radius and depth at each.
 
-    uv: np.ndarray
-    r_px: np.ndarray
-    d_px: np.ndarray
-    segments: list[_Segment]
+    Args:
+        uv: ``N x 2`` vertices ``(u, v)``.
+        r_px: ``N`` radii.
+        d_px: ``N`` indentation depths.
+    """
+
+    def __init__(self, uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray):
+        self.uv, self.r_px, self.d_px = uv, r_px, d_px
+        self._segments: dict[float, list[_Segment]] = {}
+
+    def segments(self, tol_px: float) -> list[_Segment]:
+        """Pressed segments of the polyline simplified to within ``tol_px``."""
+        if tol_px not in self._segments:
+            keep = _simplify(self.uv, self.r_px, self.d_px, tol_px)
+            su, sr, sd = self.uv[keep], self.r_px[keep], self.d_px[keep]
+            if len(su) == 1:
+                segs = [_Segment(su[0, 0], su[0, 1], su[0, 0], su[0, 1], sr[0], sr[0], sd[0],
+                                 sd[0])]
+            else:
+                rows = np.column_stack([su[:-1], su[1:], sr[:-1], sr[1:], sd[:-1], sd[1:]])
+                segs = [_Segment(*row) for row in rows[(sd[:-1] > 0) | (sd[1:] > 0)].tolist()]
+            self._segments[tol_px] = segs
+        return self._segments[tol_px]
+
+
+_STAMP_TOL_PX = 0.3
+"""Polyline simplification for the exact height map (the image's own scale)."""
+_MARKER_TOL_PX = 1.5
+"""Coarser simplification for the marker field, which varies over millimetres."""
 
 
 @dataclass(frozen=True)
@@ -146,6 +170,7 @@ class GelSightRenderer:
         self._grid = self._make_marker_grid()
         self._noise_pos, self._noise_neg = self._make_noise_bank()
         self._reference: np.ndarray | None = None
+        self._idle: np.ndarray | None = None
 
     # ------------------------------------------------------------------ public API
 
@@ -181,8 +206,7 @@ class GelSightRenderer:
         d = press.depth_m / self.geometry.m_per_px
         if d <= 0:
             return self._compose(None, (0.0, 0.0), frame_index)
-        seg = _Segment(float(u), float(v), float(u), float(v), r, r, d, d)
-        body = _Body(np.array([[u, v]], float), np.array([r]), np.array([d]), [seg])
+        body = _Body(np.array([[u, v]], float), np.array([r]), np.array([d]))
         return self._compose(body, (0.0, 0.0), frame_index)
 
     def reference(self) -> np.ndarray:
@@ -263,15 +287,15 @@ class GelSightRenderer:
             return None
         radius = np.broadcast_to(np.asarray(contact.radius_m, float), (len(pts),))
         if len(pts) > 1:
-            pts, radius, length = _resample(pts, radius, step_m=0.25e-3)
+            pts, radius, length = _resample(pts, radius, step_m=0.5e-3)
         else:
             length = 2.0 * radius  # a point contact: taken as a cylinder one diameter long
         half_x, half_y = (s / 2.0 for s in self.geometry.size_m)
         # the part of the cable over the pad carries the load
         on_pad = (np.abs(pts[:, 0]) <= half_x) & (np.abs(pts[:, 1]) <= half_y)
-        if not np.any(on_pad):
-            return None
         radius, length = radius[on_pad], length[on_pad]
+        if float(length.sum()) <= 0.0:
+            return None
         weight = length * (4.0 / 3.0) * np.sqrt(2.0 * radius)
         weight *= self.gel.foundation_stiffness_pa_per_m
         r_max = float(radius.max())
@@ -313,27 +337,24 @@ class GelSightRenderer:
             uv, r_px, d_px = uv[run], r_px[run], d_px[run]
         if not np.any(d_px > 0):
             return None
-        keep = _simplify(uv, r_px, d_px)
-        su, sr, sd = uv[keep], r_px[keep], d_px[keep]
-        if len(su) == 1:
-            segs = [_Segment(su[0, 0], su[0, 1], su[0, 0], su[0, 1], sr[0], sr[0], sd[0], sd[0])]
-        else:
-            segs = [_Segment(*(float(x) for x in (su[i, 0], su[i, 1], su[i + 1, 0], su[i + 1, 1],
-                                                  sr[i], sr[i + 1], sd[i], sd[i + 1])))
-                    for i in range(len(su) - 1) if sd[i] > 0 or sd[i + 1] > 0]
-        return _Body(uv, r_px, d_px, segs)
+        return _Body(uv, r_px, d_px)
 
     # ------------------------------------------------------------------ image formation
 
     def _compose(self, body: _Body | None, friction_n: tuple[float, float],
                  frame_index: int | None) -> np.ndarray:
-        img = self._base_u8.copy()
-        if body is not None:
-            self._shade_contact(img, body)
-        if self.markers[0] and self.markers[1]:
-            self._draw_markers(img, self._displaced_markers(body, friction_n))
-        if self.blur:
-            cv2.GaussianBlur(img, (3, 3), 0, dst=img)
+        if body is None and self._idle is not None:
+            img = self._idle.copy()  # the flat gel looks the same every frame but for noise
+        else:
+            img = self._base_u8.copy()
+            if body is not None:
+                self._shade_contact(img, body)
+            if self.markers[0] and self.markers[1]:
+                self._draw_markers(img, self._displaced_markers(body, friction_n))
+            if self.blur:
+                cv2.GaussianBlur(img, (3, 3), 0, dst=img)
+            if body is None:
+                self._idle = img.copy()
         if self.noise_sigma > 0:
             self._add_noise(img, frame_index)
         return img
@@ -356,7 +377,7 @@ class GelSightRenderer:
         height = _graph_height(body, g, i0, i1, j0, j1)
         if height is None:
             height = np.zeros((i1 - i0, j1 - j0), np.float32)
-            for s in body.segments:
+            for s in body.segments(_STAMP_TOL_PX):
                 _stamp_segment(height, s, i0, j0, pad)
         if not height.any():
             return
@@ -384,9 +405,9 @@ class GelSightRenderer:
     def _displaced_markers(self, body: _Body | None,
                            friction_n: tuple[float, float]) -> np.ndarray:
         grid = self._grid
-        if body is None or not body.segments or len(grid) == 0:
+        if body is None or len(grid) == 0:
             return grid.copy()
-        segments = body.segments
+        segments = body.segments(_MARKER_TOL_PX)
         g, gel = self.geometry, self.gel
         s_arr = np.array([[s.u0, s.v0, s.u1, s.v1, s.r0, s.r1, s.d0, s.d1] for s in segments])
         p0, p1 = s_arr[:, 0:2], s_arr[:, 2:4]
@@ -608,14 +629,12 @@ def _stamp_segment(height: np.ndarray, s: _Segment, i0: int, j0: int, pad: int) 
 
 def _resample(pts: np.ndarray, radius: np.ndarray, step_m: float
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Midpoints of pieces of about ``step_m`` along a polyline, their radii and lengths."""
-    if len(pts) < 2:
-        return pts, radius, np.full(len(pts), 0.0)
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    """Midpoints of pieces at most about ``step_m`` long along a polyline, radii, lengths."""
+    seg = np.sqrt(np.sum(np.diff(pts, axis=0) ** 2, axis=1))
+    if seg.max() <= step_m * 1.01:  # dense already (the simulator samples every 0.5 mm)
+        return 0.5 * (pts[1:] + pts[:-1]), 0.5 * (radius[1:] + radius[:-1]), seg
     s = np.concatenate([[0.0], np.cumsum(seg)])
     total = float(s[-1])
-    if total <= 0:
-        return pts[:1], radius[:1], np.zeros(1)
     n = max(math.ceil(total / step_m), 1)
     q = (np.arange(n) + 0.5) * (total / n)
     mid = np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
@@ -630,8 +649,7 @@ def _mix64(x: int) -> int:
     return x ^ (x >> 31)
 
 
-def _simplify(uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray,
-              tol_px: float = 0.3) -> np.ndarray:
+def _simplify(uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray, tol_px: float) -> np.ndarray:
     """Indices of the vertices to keep: Douglas-Peucker per run of constant radius and depth.
 
     Fewer, longer segments make the height map cheaper; a vertex where the radius or depth
