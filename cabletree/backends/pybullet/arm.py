@@ -1,0 +1,187 @@
+"""The simulated arm: the moving gripper's TCP driven like ur_rtde ``speedL``.
+
+The TCP rides on six joints of :class:`~cabletree.backends.pybullet.gripper.MovingGripperBody`
+(x, y, z prismatic; ZYX Euler revolute) driven by stiff velocity motors, so the TCP follows
+the commanded twist exactly (a UR5 under ``speedL`` tracks its TCP velocity within a few mm/s;
+its joints are not modelled). Like the controller box, the arm ramps to each new velocity at
+the acceleration given with the command and brakes to rest when a command's duration runs out.
+Limits (workspace, speed, acceleration) are enforced once, in ``backends/base.py``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pybullet as p
+from scipy.spatial.transform import Rotation
+
+from cabletree.backends.base import Arm, ArmLimits
+from cabletree.backends.pybullet.clock import SimClock
+from cabletree.backends.pybullet.gripper import MovingGripperBody
+from cabletree.types import Pose
+
+__all__ = ["SimArm"]
+
+CONTROL_RATE_HZ = 125.0
+"""Rate of the UR5's controller (CB3), used for blocking moves."""
+
+
+def euler_rates(euler_zyx: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """ZYX Euler angle rates giving the world angular velocity ``omega``.
+
+    Args:
+        euler_zyx: present ``(yaw, pitch, roll)``.
+        omega: world angular velocity.
+
+    Returns:
+        ``(yaw, pitch, roll)`` rates.
+    """
+    yaw, pitch, _ = euler_zyx
+    cz, sz, cy, sy = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    # omega = rate_yaw * ez + rate_pitch * Rz ey + rate_roll * Rz Ry ex
+    m = np.array([[0.0, -sz, cz * cy], [0.0, cz, sz * cy], [1.0, 0.0, -sy]])
+    return np.linalg.solve(m, omega)
+
+
+class SimArm(Arm):
+    """:class:`~cabletree.backends.base.Arm` on the simulated TCP.
+
+    Args:
+        body: the moving gripper's multibody (its first six joints are the arm).
+        clock: the sim clock (blocking moves advance it).
+        limits: the envelope.
+    """
+
+    def __init__(self, body: MovingGripperBody, clock: SimClock, limits: ArmLimits):
+        super().__init__(limits, clock.now)
+        self.body = body
+        self.clock = clock
+        self.client = body.client
+        self._twist = np.zeros(6)
+        self._goal = np.zeros(6)
+        self._accel = limits.max_linear_accel_m_s2
+        self._until = -math.inf
+        self._motors_stale = True
+        self._rotated = True
+        self.reset()
+
+    def reset(self) -> None:
+        """At rest, no command in force (episode reset)."""
+        self._twist = np.zeros(6)
+        self._goal = np.zeros(6)
+        self._until = -math.inf
+        self._last_twist = np.zeros(6)
+        self._last_time = -math.inf
+        self._last_until = -math.inf
+        self._motors_stale = True
+        self._apply(np.zeros(6))
+
+    # --------------------------------------------------------------- per step
+
+    def pre_step(self) -> None:
+        """Ramp the TCP twist toward the command in force (called every physics step)."""
+        goal = self._goal if self.clock.now() < self._until else np.zeros(6)
+        if np.array_equal(goal, self._twist) and not self._motors_stale \
+                and not np.any(self._twist[3:]):
+            return
+        dt = self.clock.world.dt
+        dv = goal - self._twist
+        lin, ang = dv[:3], dv[3:]
+        a_lin = self._accel * dt
+        a_ang = self.limits.max_angular_accel_rad_s2 * dt
+        n_lin, n_ang = float(np.linalg.norm(lin)), float(np.linalg.norm(ang))
+        if n_lin > a_lin:
+            lin = lin * (a_lin / n_lin)
+        if n_ang > a_ang:
+            ang = ang * (a_ang / n_ang)
+        self._twist = self._twist + np.concatenate([lin, ang])
+        self._apply(self._twist)
+
+    def _apply(self, twist: np.ndarray) -> None:
+        euler = self._euler()
+        rates = euler_rates(euler, twist[3:]) if np.any(twist[3:]) else np.zeros(3)
+        vel = list(twist[:3]) + list(rates)
+        forces = [500.0, 500.0, 500.0, 50.0, 50.0, 50.0]
+        p.setJointMotorControlArray(self.body.body, list(MovingGripperBody.ARM_JOINTS),
+                                    p.VELOCITY_CONTROL, targetVelocities=vel, forces=forces,
+                                    physicsClientId=self.client)
+        self._motors_stale = False
+        if np.any(twist[3:]) or self._rotated:
+            self.body.servo.update_orientation(self.body.tcp_state()[1])
+            self._rotated = bool(np.any(twist[3:]))
+
+    def _euler(self) -> np.ndarray:
+        st = p.getJointStates(self.body.body, [3, 4, 5], physicsClientId=self.client)
+        return np.array([s[0] for s in st])
+
+    # --------------------------------------------------------------- hooks
+
+    def _read_tcp_pose(self) -> Pose:
+        pos, quat = self.body.tcp_state()
+        return Pose(*pos, *Rotation.from_quat(quat).as_rotvec())
+
+    def _read_tcp_velocity(self) -> np.ndarray:
+        return self._twist.copy()
+
+    def _send_tcp_velocity(self, twist: np.ndarray, accel_m_s2: float, duration_s: float) -> None:
+        self._goal = np.asarray(twist, float).copy()
+        self._accel = accel_m_s2
+        self._until = self.clock.now() + duration_s
+
+    def _send_stop(self) -> None:
+        self._goal = np.zeros(6)
+        self._until = -math.inf
+
+    def _send_move(self, pose: Pose, speed_m_s: float, accel_m_s2: float) -> None:
+        """Straight-line move with a trapezoidal speed profile, run on the sim clock."""
+        self._send_stop()
+        while np.any(self._twist):  # brake first, as the controller box does
+            self.clock.sleep(self.clock.world.dt)
+        start = self._read_tcp_pose()
+        p0, p1 = start.position, pose.position
+        e0 = self._euler()
+        e1 = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz]).as_euler("ZYX")
+        de = (e1 - e0 + math.pi) % (2 * math.pi) - math.pi
+        dist = float(np.linalg.norm(p1 - p0))
+        t_lin = _trapezoid_time(dist, speed_m_s, accel_m_s2)
+        rot = float(np.max(np.abs(de)))
+        t_rot = _trapezoid_time(rot, self.limits.max_angular_speed_rad_s,
+                                self.limits.max_angular_accel_rad_s2)
+        total = max(t_lin, t_rot)
+        period = 1.0 / CONTROL_RATE_HZ
+        t0 = self.clock.now()
+        q0 = np.concatenate([p0, e0])
+        dq = np.concatenate([p1 - p0, de])
+        while True:
+            t = self.clock.now() - t0
+            if t >= total:
+                break
+            s_next = _profile(min(t + period, total) / total) if total > 0 else 1.0
+            target = q0 + dq * s_next
+            st = p.getJointStates(self.body.body, list(MovingGripperBody.ARM_JOINTS),
+                                  physicsClientId=self.client)
+            q = np.array([s[0] for s in st])
+            vel = (target - q) / period
+            p.setJointMotorControlArray(self.body.body, list(MovingGripperBody.ARM_JOINTS),
+                                        p.VELOCITY_CONTROL, targetVelocities=vel.tolist(),
+                                        forces=[500.0] * 3 + [50.0] * 3,
+                                        physicsClientId=self.client)
+            self.clock.sleep(period)
+        self._twist = np.zeros(6)
+        self._apply(np.zeros(6))
+        self.clock.sleep(self.clock.world.dt)
+
+
+def _trapezoid_time(dist: float, speed: float, accel: float) -> float:
+    if dist <= 0:
+        return 0.0
+    if dist < speed * speed / accel:
+        return 2.0 * math.sqrt(dist / accel)
+    return dist / speed + speed / accel
+
+
+def _profile(u: float) -> float:
+    """Smooth 0 -> 1 progress (a cubic ease) for the blocking move's set points."""
+    u = min(max(u, 0.0), 1.0)
+    return u * u * (3.0 - 2.0 * u)

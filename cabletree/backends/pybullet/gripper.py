@@ -1,0 +1,340 @@
+"""The two simulated grippers: the moving one on the arm and the fixed one on the table.
+
+Finger drive (both grippers) models the XM430-W210 in current-based position mode behind the
+paper's slide-crank linkage: the width target is followed with a limited finger speed (the
+profile velocity), and each finger is pushed by a spring-damper force toward its target,
+``F = clip(K (q_ref - q) - D dq, +-F_max)``, with ``F_max`` proportional to the current limit.
+So closing the target below the cable's width presses harder, up to the current limit, as on
+the real gripper. ``K`` and the finger mass put the servo's bandwidth near 50 Hz.
+
+Moving gripper: one PyBullet multibody with a fixed base at the world origin: three prismatic
+and three revolute joints (x, y, z, then yaw, pitch, roll) carry the TCP (the arm, see
+``arm.py``), and two prismatic fingers close along the TCP's z. Each finger ends in a gel pad
+(a box the size of the GelSight sensing area, compliant contact) with friction 1.0: Bullet
+multiplies friction coefficients, so the cable's own coefficient is the one that acts.
+
+Fixed gripper: a static body with two fingers (visual); the cable's beginning is the rope's
+fixed base. Its pads do not collide with the cable (it never slides there, and the contacts
+would cost simulation time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+from scipy.spatial.transform import Rotation
+
+from cabletree.backends.base import Gripper, GripperLimits
+from cabletree.types import Pose, SensorGeometry
+
+__all__ = [
+    "FingerServo",
+    "FixedGripperBody",
+    "MovingGripperBody",
+    "SimGripper",
+    "ServoOptions",
+]
+
+PAD_THICKNESS_M = 0.003
+"""Gel pad (box) thickness."""
+
+
+@dataclass(frozen=True)
+class ServoOptions:
+    """The finger drive model (XM430-W210 behind the linkage, per finger).
+
+    Args:
+        stiffness_n_per_m: position loop stiffness per finger.
+        damping_n_s_per_m: velocity damping per finger.
+        newton_per_ma: finger force per mA of current limit (1000 mA -> 8 N).
+        max_speed_m_s: finger speed limit (profile velocity through the linkage).
+        finger_mass_kg: moving mass of one finger.
+        pad_stiffness_n_per_m: gel contact stiffness (PyBullet ``contactStiffness``).
+        pad_damping: gel contact damping (PyBullet ``contactDamping``).
+    """
+
+    stiffness_n_per_m: float = 2000.0
+    damping_n_s_per_m: float = 6.0
+    newton_per_ma: float = 0.008
+    max_speed_m_s: float = 0.10
+    finger_mass_kg: float = 0.02
+    pad_stiffness_n_per_m: float = 3.0e4
+    pad_damping: float = 30.0
+
+
+class FingerServo:
+    """Per-step force law of two fingers on prismatic joints ``q`` = half opening.
+
+    Args:
+        client: PyBullet client.
+        body: multibody holding the finger joints.
+        joints: the two finger joint indices (upper, lower).
+        axes_local: each joint's axis in the TCP link frame.
+        tcp_link: link whose orientation the axes are expressed in (-1 = base).
+        options: drive constants.
+        dt: physics step.
+    """
+
+    def __init__(self, client: int, body: int, joints: tuple[int, int],
+                 axes_local: tuple[np.ndarray, np.ndarray], tcp_link: int,
+                 options: ServoOptions, dt: float, gravity: float):
+        self.client, self.body, self.joints = client, body, list(joints)
+        self.axes_local = np.asarray(axes_local, float)
+        self.tcp_link = tcp_link
+        self.options = options
+        self.dt = dt
+        self.gravity = gravity
+        self.target_half_m = 0.05
+        self.reference_half_m = 0.05
+        self.max_force_n = options.newton_per_ma * 1000.0
+        self.last_force_n = (0.0, 0.0)
+        self.update_orientation([0, 0, 0, 1.0])
+
+    def set_target(self, width_m: float, current_ma: float) -> None:
+        """New opening target and current limit."""
+        self.target_half_m = width_m / 2.0
+        self.max_force_n = self.options.newton_per_ma * current_ma
+
+    def reset(self, half_m: float) -> None:
+        """Put reference and target at ``half_m`` (the fingers are placed there)."""
+        self.target_half_m = self.reference_half_m = half_m
+        self.last_force_n = np.zeros(2)
+
+    def step(self) -> None:
+        """Compute and apply the finger forces for the next physics step."""
+        o = self.options
+        step = o.max_speed_m_s * self.dt
+        err = self.target_half_m - self.reference_half_m
+        self.reference_half_m += min(max(err, -step), step)
+        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        (q0, v0, _, _), (q1, v1, _, _) = states
+        k, d, fmax = o.stiffness_n_per_m, o.damping_n_s_per_m, self.max_force_n
+        ref = self.reference_half_m
+        f0 = min(max(k * (ref - q0) - d * v0, -fmax), fmax)
+        f1 = min(max(k * (ref - q1) - d * v1, -fmax), fmax)
+        self.last_force_n = (f0, f1)
+        # gravity compensation (the servo's integral term on the real gripper)
+        g0, g1 = self.gravity_comp_n
+        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL,
+                                    forces=[f0 + g0, f1 + g1], physicsClientId=self.client)
+
+    def update_orientation(self, quat) -> None:
+        """Recompute gravity compensation for a new TCP orientation (the arm calls this)."""
+        m = np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        axes = self.axes_local @ m.T
+        comp = self.options.finger_mass_kg * self.gravity * axes[:, 2]
+        self.gravity_comp_n = (float(comp[0]), float(comp[1]))
+
+    def half_openings(self) -> np.ndarray:
+        """Present joint positions (half openings) of both fingers."""
+        st = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        return np.array([st[0][0], st[1][0]])
+
+
+def _pad_shapes(client: int, geometry: SensorGeometry, collide: bool
+                ) -> tuple[tuple[int, int], tuple[int, int]]:
+    lx, ly = geometry.size_m
+    half = [lx / 2.0, ly / 2.0, PAD_THICKNESS_M / 2.0]
+    out = []
+    for sign in (+1.0, -1.0):  # upper pad body above its surface, lower pad below
+        centre = [0, 0, sign * PAD_THICKNESS_M / 2.0]
+        col = (p.createCollisionShape(p.GEOM_BOX, halfExtents=half,
+                                      collisionFramePosition=centre, physicsClientId=client)
+               if collide else -1)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, visualFramePosition=centre,
+                                  rgbaColor=[0.6, 0.7, 0.9, 0.8], physicsClientId=client)
+        out.append((col, vis))
+    return out[0], out[1]
+
+
+class MovingGripperBody:
+    """The arm's TCP joints and the moving gripper's fingers in one multibody.
+
+    Joints 0-2: TCP x, y, z (prismatic, world axes); 3-5: yaw, pitch, roll (revolute, ZYX
+    Euler angles of the TCP); 6: upper finger; 7: lower finger (the sensor ``"moving"``).
+    Finger joint position = distance of the pad surface from the TCP (half the opening).
+
+    Args:
+        client: PyBullet client.
+        tcp_start: initial TCP position.
+        geometry: sensor (pad) geometry.
+        servo: finger drive constants.
+        dt: physics step.
+        gravity: gravity magnitude (for the servo's compensation).
+    """
+
+    ARM_JOINTS = (0, 1, 2, 3, 4, 5)
+    TCP_LINK = 5
+    UPPER, LOWER = 6, 7
+
+    def __init__(self, client: int, tcp_start: np.ndarray, geometry: SensorGeometry,
+                 servo: ServoOptions, dt: float, gravity: float):
+        self.client = client
+        (ucol, uvis), (lcol, lvis) = _pad_shapes(client, geometry, collide=True)
+        housing = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.02, 0.03, 0.01],
+                                      visualFramePosition=[-0.03, 0, 0.03],
+                                      rgbaColor=[0.3, 0.3, 0.3, 1], physicsClientId=client)
+        mf = servo.finger_mass_kg
+        masses = [0.5, 0.5, 0.5, 0.1, 0.1, 0.3, mf, mf]
+        cols = [-1, -1, -1, -1, -1, -1, ucol, lcol]
+        viss = [-1, -1, -1, -1, -1, housing, uvis, lvis]
+        types = [p.JOINT_PRISMATIC] * 3 + [p.JOINT_REVOLUTE] * 3 + [p.JOINT_PRISMATIC] * 2
+        axes = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [0, 1, 0], [1, 0, 0],
+                [0, 0, 1], [0, 0, -1]]
+        parents = [0, 1, 2, 3, 4, 5, 6, 6]
+        n = len(masses)
+        self.body = p.createMultiBody(
+            baseMass=0, basePosition=[0, 0, 0], linkMasses=masses,
+            linkCollisionShapeIndices=cols, linkVisualShapeIndices=viss,
+            linkPositions=[[0, 0, 0]] * n, linkOrientations=[[0, 0, 0, 1]] * n,
+            linkInertialFramePositions=[[0, 0, 0]] * n,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
+            linkParentIndices=parents, linkJointTypes=types, linkJointAxis=axes,
+            physicsClientId=client)
+        for j in (self.UPPER, self.LOWER):
+            p.changeDynamics(self.body, j, lateralFriction=1.0,
+                             contactStiffness=servo.pad_stiffness_n_per_m,
+                             contactDamping=servo.pad_damping, physicsClientId=client)
+        p.setJointMotorControlArray(self.body, [self.UPPER, self.LOWER], p.VELOCITY_CONTROL,
+                                    forces=[0, 0], physicsClientId=client)
+        self.servo = FingerServo(client, self.body, (self.UPPER, self.LOWER),
+                                 (np.array([0, 0, 1.0]), np.array([0, 0, -1.0])),
+                                 self.TCP_LINK, servo, dt, gravity)
+        self.place(np.asarray(tcp_start, float), np.zeros(3), 0.05)
+
+    def place(self, tcp_position: np.ndarray, euler_zyx: np.ndarray, width_m: float) -> None:
+        """Teleport TCP and fingers (episode reset only)."""
+        c = self.client
+        vals = list(tcp_position) + list(euler_zyx)
+        for j, v in zip(self.ARM_JOINTS, vals, strict=True):
+            p.resetJointState(self.body, j, float(v), 0.0, physicsClientId=c)
+        for j in (self.UPPER, self.LOWER):
+            p.resetJointState(self.body, j, width_m / 2.0, 0.0, physicsClientId=c)
+        self.servo.reset(width_m / 2.0)
+
+    def tcp_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """TCP world position and orientation quaternion."""
+        s = p.getLinkState(self.body, self.TCP_LINK, physicsClientId=self.client)
+        return np.asarray(s[4]), np.asarray(s[5])
+
+    def pad_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position and quaternion of the lower pad's sensor frame (surface centre)."""
+        s = p.getLinkState(self.body, self.LOWER, physicsClientId=self.client)
+        return np.asarray(s[4]), np.asarray(s[5])
+
+    def width_m(self) -> float:
+        """Present opening (sum of both half openings)."""
+        return float(np.sum(self.servo.half_openings()))
+
+
+class FixedGripperBody:
+    """The gripper on the table, holding the cable's beginning.
+
+    The grip is the rope's fixed base (see ``rope.py``): the fingers open and close (width,
+    current and squeeze force are modelled like the moving gripper's), but opening does not
+    release the cable in this version.
+
+    Args:
+        client: PyBullet client.
+        pose: pad centre pose (the TCP of this gripper).
+        geometry: sensor (pad) geometry.
+        servo: finger drive constants (force per mA, speed).
+        cable_diameter_m: diameter of the cable in its jaws.
+    """
+
+    UPPER, LOWER = 0, 1
+
+    def __init__(self, client: int, pose: Pose, geometry: SensorGeometry,
+                 servo: ServoOptions, cable_diameter_m: float):
+        self.client = client
+        self.pose = pose
+        self.options = servo
+        self.cable_diameter_m = cable_diameter_m
+        (_, uvis), (_, lvis) = _pad_shapes(client, geometry, collide=False)
+        rot = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz])
+        self.rotation = rot
+        self.body = p.createMultiBody(
+            baseMass=0, basePosition=pose.position.tolist(), baseOrientation=rot.as_quat(),
+            linkMasses=[0.01, 0.01], linkCollisionShapeIndices=[-1, -1],
+            linkVisualShapeIndices=[uvis, lvis], linkPositions=[[0, 0, 0]] * 2,
+            linkOrientations=[[0, 0, 0, 1]] * 2, linkInertialFramePositions=[[0, 0, 0]] * 2,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2, linkParentIndices=[0, 0],
+            linkJointTypes=[p.JOINT_PRISMATIC] * 2, linkJointAxis=[[0, 0, 1], [0, 0, -1]],
+            physicsClientId=client)
+        p.setJointMotorControlArray(self.body, [0, 1], p.VELOCITY_CONTROL, forces=[0, 0],
+                                    physicsClientId=client)
+        self.target_m = cable_diameter_m
+        self.max_force_n = servo.newton_per_ma * 1000.0
+        self.width_now_m = cable_diameter_m
+        self.squeeze_n = 0.0
+        self._shown = -1.0
+
+    def set_target(self, width_m: float, current_ma: float) -> None:
+        """New opening target and current limit."""
+        self.target_m = width_m
+        self.max_force_n = self.options.newton_per_ma * current_ma
+
+    def update(self, elapsed_s: float) -> None:
+        """Move the fingers toward the target (they stop on the cable) and set the squeeze."""
+        step = self.options.max_speed_m_s * 2.0 * elapsed_s
+        d = self.cable_diameter_m
+        target = max(self.target_m, d)
+        self.width_now_m += min(max(target - self.width_now_m, -step), step)
+        if self.width_now_m <= d + 1e-9 and self.target_m < d:
+            self.squeeze_n = min(self.options.stiffness_n_per_m * (d - self.target_m) / 2.0,
+                                 self.max_force_n)
+        else:
+            self.squeeze_n = 0.0
+        if self.width_now_m != self._shown:  # only touch PyBullet when the fingers move
+            for j in (self.UPPER, self.LOWER):
+                p.resetJointState(self.body, j, self.width_now_m / 2.0,
+                                  physicsClientId=self.client)
+            self._shown = self.width_now_m
+
+    def holding(self) -> bool:
+        """Whether the fingers squeeze the cable."""
+        return self.squeeze_n > 0.0
+
+    def width_m(self) -> float:
+        """Present opening."""
+        return self.width_now_m
+
+    def pad_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position and quaternion of the lower pad's sensor frame."""
+        pos = self.pose.position - self.rotation.apply([0, 0, self.width_now_m / 2.0])
+        return pos, self.rotation.as_quat()
+
+
+class SimGripper(Gripper):
+    """:class:`~cabletree.backends.base.Gripper` on a simulated gripper body.
+
+    Args:
+        body: a :class:`MovingGripperBody` or :class:`FixedGripperBody`.
+        limits: width/current envelope.
+        name: ``"moving"`` or ``"fixed"``.
+    """
+
+    def __init__(self, body, limits: GripperLimits, name: str):
+        super().__init__(limits, name)
+        self.body = body
+
+    def _send_width(self, width_m: float, current_ma: float) -> None:
+        if isinstance(self.body, MovingGripperBody):
+            self.body.servo.set_target(width_m, current_ma)
+        else:
+            self.body.set_target(width_m, current_ma)
+
+    def _read_width(self) -> float:
+        return self.body.width_m()
+
+    def _read_current_ma(self) -> float:
+        opts = self.body.servo.options if isinstance(self.body, MovingGripperBody) \
+            else self.body.options
+        if isinstance(self.body, MovingGripperBody):
+            force = float(np.mean(np.abs(self.body.servo.last_force_n)))
+        else:
+            force = self.body.squeeze_n
+        return force / opts.newton_per_ma if math.isfinite(force) else 0.0

@@ -1,0 +1,312 @@
+"""The cable model: a reduced-coordinate chain of capsules with bending springs.
+
+DESIGN §5 measured that a chain of free capsules joined by point-to-point constraints cannot
+give both < 1 % stretch and >= 5x real time: the constraint solver lets the chain stretch
+under the grip's friction. This model keeps the capsules but joins them in *reduced
+coordinates*: one PyBullet multibody whose links are the capsules, each joined to the previous
+one by a universal joint (two revolute joints, pitch then yaw, about the node between them).
+Links cannot separate, so the chain is inextensible by construction (the stretch the ground
+truth reports is the numerical residue, ~1e-15), and the solver only has to work on contacts.
+Cable torsion is not modelled (a round cable's twist does not change its imprint).
+
+Bending: a spring torque ``-k (q - q_rest) - c dq`` on every joint with ``k = EI / segment``
+(a discrete elastica), applied once per physics step with one ``getJointStates`` and one
+``setJointMotorControlArray`` call. ``q_rest`` carries the cable's natural (plastic) curvature:
+seeded random curvature and twist of the rest shape is what makes an open-loop slide lose the
+cable. The capsules' rotational inertia is scaled up (x ``inertia_scale``) so the explicit
+springs stay stable at a 1 ms step for the stiffest preset.
+
+The cable's first segment is the multibody's fixed base: the fixed gripper's grip on the
+cable's beginning. (A floating base held by a fixed constraint was unstable with these light
+links, measured; so the beginning cannot be released in this version.)
+
+The optional plug (headphone cable) is one more rigid link: a housing cylinder then the pin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation
+
+from cabletree.cables import CableSpec
+
+__all__ = ["Rope", "RopeOptions"]
+
+_Y_TO_X = p.getQuaternionFromEuler([0.0, math.pi / 2.0, 0.0])  # capsule axis z -> x
+
+
+@dataclass(frozen=True)
+class RopeOptions:
+    """Numerical choices of the rope model.
+
+    Args:
+        segment_m: target capsule length; the cable gets ``round(length / segment_m)``
+            capsules.
+        inertia_scale: factor on each capsule's rotational inertia about its centre.
+        damping_ratio: bending damping ``c`` as a fraction of ``k`` times 1 s (c = ratio * k).
+        joint_damping: PyBullet joint damping on every joint (N m s / rad), stabilises fast
+            modes of the light links.
+        intermediate_mass_kg: mass of the massless-in-spirit link between pitch and yaw joints.
+    """
+
+    segment_m: float = 0.04
+    inertia_scale: float = 30.0
+    damping_ratio: float = 0.01
+    joint_damping: float = 2e-6
+    intermediate_mass_kg: float = 1e-6
+
+
+class Rope:
+    """One cable in a PyBullet world.
+
+    The cable's beginning (arc length 0) is the base link; arc length grows along the chain.
+    Link ``i`` of :attr:`segment_links` is segment ``i`` (base = ``-1``).
+
+    Args:
+        client: PyBullet client id.
+        spec: the cable.
+        start: world position of the cable's beginning.
+        options: numerical choices.
+    """
+
+    def __init__(self, client: int, spec: CableSpec, start: np.ndarray,
+                 options: RopeOptions = RopeOptions()):
+        self.client = client
+        self.spec = spec
+        self.options = options
+        n = max(3, round(spec.length_m / options.segment_m))
+        self.n_segments = n
+        self.segment_m = spec.length_m / n
+        self.radius_m = spec.radius_m
+        seg = self.segment_m
+        self.segment_mass_kg = spec.linear_density_kg_per_m * seg
+        self.stiffness = spec.bending_stiffness_nm2 / seg
+        self.damping = options.damping_ratio * self.stiffness
+        plug = spec.plug
+        self.has_plug = plug is not None
+        self.plug_length_m = (plug.housing_length_m + plug.length_m) if plug else 0.0
+        self._build(np.asarray(start, float))
+        self.set_rest_angles(np.zeros(self.n_joints))
+
+    # ------------------------------------------------------------------ building
+
+    def _build(self, start: np.ndarray) -> None:
+        c = self.client
+        seg, r, m = self.segment_m, self.radius_m, self.segment_mass_kg
+        half = max(seg / 2.0 - r, 1e-4)
+        col = p.createCollisionShape(p.GEOM_CAPSULE, radius=r, height=2.0 * half,
+                                     collisionFramePosition=[seg / 2.0, 0, 0],
+                                     collisionFrameOrientation=_Y_TO_X, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_CAPSULE, radius=r, length=2.0 * half,
+                                  visualFramePosition=[seg / 2.0, 0, 0],
+                                  visualFrameOrientation=_Y_TO_X,
+                                  rgbaColor=[0.15, 0.15, 0.2, 1], physicsClientId=c)
+        masses, cols, viss, lpos, inpos, parents, axes = [], [], [], [], [], [], []
+        links_per_node = 2
+        n_nodes = self.n_segments - 1 + (1 if self.has_plug else 0)
+        plug_col = plug_vis = -1
+        if self.has_plug:
+            plug_col, plug_vis = self._plug_shapes()
+        for k in range(n_nodes):
+            is_plug = self.has_plug and k == n_nodes - 1
+            masses += [self.options.intermediate_mass_kg, self._plug_mass() if is_plug else m]
+            cols += [-1, plug_col if is_plug else col]
+            viss += [-1, plug_vis if is_plug else vis]
+            lpos += [[seg, 0, 0], [0, 0, 0]]
+            com = self.plug_length_m / 2.0 if is_plug else seg / 2.0
+            inpos += [[0, 0, 0], [com, 0, 0]]
+            parents += [links_per_node * k, links_per_node * k + 1]
+            axes += [[0, 1, 0], [0, 0, 1]]
+        nl = len(masses)
+        self.body = p.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+            basePosition=start.tolist(), baseInertialFramePosition=[seg / 2.0, 0, 0],
+            linkMasses=masses, linkCollisionShapeIndices=cols, linkVisualShapeIndices=viss,
+            linkPositions=lpos, linkOrientations=[[0, 0, 0, 1]] * nl,
+            linkInertialFramePositions=inpos, linkInertialFrameOrientations=[[0, 0, 0, 1]] * nl,
+            linkParentIndices=parents, linkJointTypes=[p.JOINT_REVOLUTE] * nl,
+            linkJointAxis=axes, physicsClientId=c)
+        self.n_joints = nl
+        self.joints = list(range(nl))
+        # segment i (i >= 1) is link 2i - 1; the plug (if any) is the last link
+        self.segment_links = [-1] + [2 * k + 1 for k in range(self.n_segments - 1)]
+        self.plug_link = nl - 1 if self.has_plug else None
+        p.setJointMotorControlArray(self.body, self.joints, p.VELOCITY_CONTROL,
+                                    forces=[0.0] * nl, physicsClientId=c)
+        i_axial = m * r * r / 2.0 * self.options.inertia_scale
+        i_trans = m * (seg * seg / 12.0 + r * r / 4.0) * self.options.inertia_scale
+        mu = self.spec.friction
+        dyn = {"lateralFriction": mu, "linearDamping": 0.0, "angularDamping": 0.0,
+               "jointDamping": self.options.joint_damping, "physicsClientId": c}
+        p.changeDynamics(self.body, -1, localInertiaDiagonal=[i_axial, i_trans, i_trans], **dyn)
+        for j in range(nl):
+            if j % 2 == 0:
+                p.changeDynamics(self.body, j, localInertiaDiagonal=[1e-12] * 3, **dyn)
+            elif j == self.plug_link:
+                mp = self._plug_mass()
+                lp = self.plug_length_m
+                rp = self.spec.plug.housing_diameter_m / 2.0
+                it = mp * (lp * lp / 12.0 + rp * rp / 4.0) * self.options.inertia_scale
+                p.changeDynamics(self.body, j, localInertiaDiagonal=[
+                    mp * rp * rp / 2.0 * self.options.inertia_scale, it, it], **dyn)
+            else:
+                p.changeDynamics(self.body, j, localInertiaDiagonal=[i_axial, i_trans, i_trans],
+                                 **dyn)
+
+    def _plug_mass(self) -> float:
+        plug = self.spec.plug
+        # brass pin and plastic housing, roughly: 1.5 g for a 3.5 mm TRS plug
+        vol = (math.pi / 4 * plug.housing_diameter_m ** 2 * plug.housing_length_m
+               + math.pi / 4 * plug.diameter_m ** 2 * plug.length_m)
+        return max(vol * 1500.0, 1e-4)
+
+    def _plug_shapes(self) -> tuple[int, int]:
+        plug, c = self.spec.plug, self.client
+        h_len, pin_len = plug.housing_length_m, plug.length_m
+        shapes = [p.GEOM_CYLINDER, p.GEOM_CYLINDER]
+        radii = [plug.housing_diameter_m / 2.0, plug.diameter_m / 2.0]
+        lengths = [h_len, pin_len]
+        frames = [[h_len / 2.0, 0, 0], [h_len + pin_len / 2.0, 0, 0]]
+        col = p.createCollisionShapeArray(shapes, radii=radii, lengths=lengths,
+                                          collisionFramePositions=frames,
+                                          collisionFrameOrientations=[_Y_TO_X, _Y_TO_X],
+                                          physicsClientId=c)
+        vis = p.createVisualShapeArray(shapes, radii=radii, lengths=lengths,
+                                       visualFramePositions=frames,
+                                       visualFrameOrientations=[_Y_TO_X, _Y_TO_X],
+                                       rgbaColors=[[0.1, 0.1, 0.1, 1], [0.8, 0.7, 0.3, 1]],
+                                       physicsClientId=c)
+        return col, vis
+
+    # ------------------------------------------------------------------ dynamics
+
+    def set_rest_angles(self, angles: np.ndarray) -> None:
+        """The joint angles of the cable's natural shape (pitch, yaw per node)."""
+        a = np.asarray(angles, float).reshape(self.n_joints)
+        self.rest_angles = a.copy()
+        self._rest_list = a.tolist()
+
+    def apply_springs(self) -> None:
+        """Bending torques for the next physics step (call once per step)."""
+        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        k, c, rest = self.stiffness, self.damping, self._rest_list
+        tau = [k * (r - s[0]) - c * s[1] for s, r in zip(states, rest, strict=True)]
+        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL,
+                                    forces=tau, physicsClientId=self.client)
+
+    def set_configuration(self, base_position: np.ndarray, base_quat: np.ndarray,
+                          angles: np.ndarray, velocities: np.ndarray | None = None) -> None:
+        """Place the chain: base pose of the cable's beginning, then every joint angle."""
+        c = self.client
+        seg = self.segment_m
+        rot = Rotation.from_quat(base_quat)
+        com = np.asarray(base_position) + rot.apply([seg / 2.0, 0, 0])
+        p.resetBasePositionAndOrientation(self.body, com.tolist(), list(base_quat),
+                                          physicsClientId=c)
+        p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        vel = np.zeros(self.n_joints) if velocities is None else velocities
+        for j in self.joints:
+            p.resetJointState(self.body, j, float(angles[j]), float(vel[j]), physicsClientId=c)
+
+    # ------------------------------------------------------------------ geometry
+
+    def link_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Node positions ``(n_segments + 1) x 3`` along the cable and segment rotations.
+
+        Returns:
+            ``(nodes, quats)``: nodes[k] is the cable axis point at arc length
+            ``k * segment_m``; quats[i] the orientation (x along the cable) of segment i.
+        """
+        c = self.client
+        seg = self.segment_m
+        pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        quats = [orn]
+        base_rot = Rotation.from_quat(orn)
+        first = np.asarray(pos) - base_rot.apply([seg / 2.0, 0, 0])
+        nodes = [first]
+        links = self.segment_links[1:]
+        if links:
+            states = p.getLinkStates(self.body, links, physicsClientId=c)
+            for s in states:
+                nodes.append(np.asarray(s[4]))
+                quats.append(s[5])
+        q = np.asarray(quats)
+        last = nodes[-1] + Rotation.from_quat(q[-1]).apply([seg, 0, 0])
+        nodes.append(last)
+        return np.asarray(nodes), q
+
+    def plug_frame(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """World position of the plug's root (housing start) and its orientation quaternion."""
+        if self.plug_link is None:
+            return None
+        s = p.getLinkState(self.body, self.plug_link, physicsClientId=self.client)
+        return np.asarray(s[4]), np.asarray(s[5])
+
+    def centreline(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The whole axis, cable then plug: points, arc lengths and radii (at the points).
+
+        Returns:
+            ``(points M x 3, s M, radius M)``: the nodes of the chain (plus the plug's housing
+            end and pin tip), with their arc length from the cable's beginning.
+        """
+        nodes, _ = self.link_frames()
+        s = np.arange(len(nodes)) * self.segment_m
+        radius = np.full(len(nodes), self.radius_m)
+        pf = self.plug_frame()
+        if pf is not None:
+            plug = self.spec.plug
+            root, quat = pf
+            axis = Rotation.from_quat(quat).apply([1.0, 0, 0])
+            extra = [root + axis * 1e-4,
+                     root + axis * plug.housing_length_m,
+                     root + axis * (plug.housing_length_m + 1e-4),
+                     root + axis * self.plug_length_m]
+            s_root = s[-1]
+            s_extra = s_root + np.array([1e-4, plug.housing_length_m,
+                                         plug.housing_length_m + 1e-4, self.plug_length_m])
+            r_extra = np.array([plug.housing_diameter_m, plug.housing_diameter_m,
+                                plug.diameter_m, plug.diameter_m]) / 2.0
+            nodes = np.vstack([nodes, extra])
+            s = np.concatenate([s, s_extra])
+            radius = np.concatenate([radius, r_extra])
+        return nodes, s, radius
+
+    def total_length_m(self) -> float:
+        """Cable plus plug length."""
+        return self.spec.length_m + self.plug_length_m
+
+    def smooth_axis(self, s_query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points and radii of a smooth centreline (cubic spline through the nodes).
+
+        Args:
+            s_query: arc lengths from the cable's beginning.
+
+        Returns:
+            ``(points K x 3, radius K)``.
+        """
+        pts, s, radius = self.centreline()
+        spline = CubicSpline(s, pts, axis=0, bc_type="natural")
+        sq = np.clip(np.asarray(s_query, float), s[0], s[-1])
+        out = spline(sq)
+        # the plug's radius changes in steps: pick the radius of the piece the point lies on
+        idx = np.clip(np.searchsorted(s, sq, side="right") - 1, 0, len(s) - 1)
+        return out, radius[idx]
+
+    def stretch(self) -> float:
+        """Largest relative error of a segment's length (node distance / nominal - 1)."""
+        nodes, _ = self.link_frames()
+        d = np.linalg.norm(np.diff(nodes[:-1], axis=0), axis=1)
+        if len(d) == 0:
+            return 0.0
+        return float(np.max(np.abs(d / self.segment_m - 1.0)))
+
+    def total_stretch(self) -> float:
+        """Relative change of the whole chain's length (sum of node distances / nominal - 1)."""
+        nodes, _ = self.link_frames()
+        d = np.linalg.norm(np.diff(nodes[:-1], axis=0), axis=1)
+        return float(np.sum(d) / (self.segment_m * len(d)) - 1.0) if len(d) else 0.0

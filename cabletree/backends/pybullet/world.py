@@ -1,0 +1,110 @@
+"""The PyBullet client, the physics settings and the per-step loop.
+
+One :class:`World` owns one PyBullet client. Parts of the scene that need work every physics
+step (the rope's bending springs, the gripper servos, the arm's acceleration ramp) register a
+callback with :meth:`World.add_pre_step`; :meth:`World.step` runs them and then
+``stepSimulation``. Everything else (contact queries, ground truth) is read only when asked.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import pybullet as p
+
+from cabletree.errors import BackendError
+
+__all__ = ["PhysicsOptions", "World", "gui_available"]
+
+
+@dataclass(frozen=True)
+class PhysicsOptions:
+    """Solver settings (DESIGN §5: 1 ms steps; the reduced-coordinate rope needs few
+    iterations because only contacts are solved iteratively).
+
+    Args:
+        time_step_s: physics step.
+        solver_iterations: constraint solver iterations per step.
+        gravity_m_s2: gravity along -z.
+    """
+
+    time_step_s: float = 1e-3
+    solver_iterations: int = 20
+    gravity_m_s2: float = 9.81
+
+
+def gui_available() -> bool:
+    """Whether a display exists for the PyBullet GUI (``$DISPLAY`` set, or not on X11)."""
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+class World:
+    """A PyBullet client with the cabletree physics settings.
+
+    Args:
+        options: solver settings.
+        gui: open the PyBullet GUI if a display exists (DIRECT otherwise, with a note on
+            stderr).
+    """
+
+    def __init__(self, options: PhysicsOptions = PhysicsOptions(), gui: bool = False):
+        self.options = options
+        self.gui = bool(gui and gui_available())
+        if gui and not self.gui:
+            print("cabletree: no display ($DISPLAY unset): running PyBullet without a GUI",
+                  file=sys.stderr)
+        try:
+            self.client = p.connect(p.GUI if self.gui else p.DIRECT)
+        except p.error as exc:  # e.g. the GUI could not open
+            raise BackendError(f"cannot start PyBullet ({exc})") from None
+        if self.client < 0:
+            raise BackendError("cannot start PyBullet: connect() returned no client")
+        self._pre_step: list[Callable[[], None]] = []
+        self.steps = 0
+        self.configure()
+
+    def configure(self) -> None:
+        """Apply the physics settings (again after a reset)."""
+        c = self.client
+        o = self.options
+        p.setGravity(0, 0, -o.gravity_m_s2, physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=o.time_step_s,
+                                    numSolverIterations=o.solver_iterations,
+                                    numSubSteps=0, deterministicOverlappingPairs=1,
+                                    physicsClientId=c)
+        if self.gui:
+            p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
+            p.resetDebugVisualizerCamera(0.7, 30, -25, [0.2, 0, 0.2], physicsClientId=c)
+
+    @property
+    def dt(self) -> float:
+        """The physics step, seconds."""
+        return self.options.time_step_s
+
+    def add_pre_step(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` before every physics step (in registration order)."""
+        self._pre_step.append(fn)
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by ``n`` steps."""
+        hooks = self._pre_step
+        c = self.client
+        for _ in range(n):
+            for fn in hooks:
+                fn()
+            p.stepSimulation(physicsClientId=c)
+        self.steps += n
+
+    def close(self) -> None:
+        """Disconnect; safe to call twice."""
+        if self.client is not None and self.client >= 0:
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:
+                pass
+            self.client = -1
