@@ -94,8 +94,8 @@ def _read(truth: Any, *names: str) -> Any:
 def truth_metrics(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
     """Ground-truth metrics of a sim run: followed fraction and length, plug seated.
 
-    Reads ``backend.truth`` (sim only) for ``followed_fraction`` or
-    ``followed_arc_length_m``, and ``plug_seated`` or ``inserted``.
+    Reads ``backend.truth`` (sim only): ``followed_fraction()``, ``followed_length_m()`` and
+    ``plug_state().seated`` (None for a cable without a plug).
 
     Args:
         backend: the backend (real backends have no ``truth``: all values None).
@@ -109,14 +109,15 @@ def truth_metrics(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
     if truth is None:
         return out
     fraction = _read(truth, "followed_fraction")
-    length = _read(truth, "followed_arc_length_m")
+    length = _read(truth, "followed_length_m", "followed_arc_length_m")
     if fraction is None and length is not None and cable_length_m:
         fraction = float(length) / cable_length_m
     if length is None and fraction is not None and cable_length_m:
         length = float(fraction) * cable_length_m
     out["followed_fraction"] = None if fraction is None else float(fraction)
     out["followed_m"] = None if length is None else float(length)
-    seated = _read(truth, "plug_seated", "inserted")
+    plug = _read(truth, "plug_state")
+    seated = getattr(plug, "seated", None) if plug is not None else None
     out["inserted"] = None if seated is None else bool(seated)
     return out
 
@@ -199,8 +200,14 @@ def _make_safe(tree: py_trees.trees.BehaviourTree, context: RobotContext) -> lis
     """Interrupt the tree, stop the skills, stop the robot; every step tried, faults listed."""
     problems: list[str] = []
     assert context.backend is not None
-    for what, action in (("interrupting the tree", tree.interrupt),
+
+    def interrupt() -> None:
+        if tree.root.status == Status.RUNNING:
+            tree.root.stop(Status.INVALID)  # running behaviours terminate: skills stop
+
+    for what, action in (("interrupting the tree", interrupt),
                          ("stopping the skills", context.stop_all),
+                         ("shutting the tree down", tree.shutdown),
                          ("bringing the robot to a safe stop", context.backend.safe_stop)):
         try:
             action()
