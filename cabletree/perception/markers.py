@@ -70,16 +70,15 @@ def markers_from_mask(mask: np.ndarray, params: MarkerParams = MarkerParams()) -
         params: detection settings.
 
     Returns:
-        ``N x 2`` float array of ``(column, row)`` pixel centroids, sorted by row then column.
+        ``N x 2`` float array of ``(column, row)`` pixel centroids, in raster order of each
+        blob's first pixel.
     """
     # Grana's block-based labelling computes the statistics ~2x faster than the default
     _, _, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
         mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
     area = stats[1:, cv2.CC_STAT_AREA]
     keep = (area >= params.min_area_px) & (area <= params.max_area_px)
-    pts = centroids[1:][keep]
-    order = np.lexsort((pts[:, 0], pts[:, 1]))
-    return pts[order]
+    return centroids[1:][keep]
 
 
 def detect_markers(image: np.ndarray, params: MarkerParams = MarkerParams()) -> np.ndarray:
@@ -90,7 +89,8 @@ def detect_markers(image: np.ndarray, params: MarkerParams = MarkerParams()) -> 
         params: detection settings.
 
     Returns:
-        ``N x 2`` float array of ``(column, row)`` pixel centroids, sorted by row then column.
+        ``N x 2`` float array of ``(column, row)`` pixel centroids, in raster order of each
+        blob's first pixel.
     """
     return markers_from_mask(marker_mask(image, params), params)
 
