@@ -20,7 +20,8 @@ from types import ModuleType
 
 __all__ = ["SUITES", "add_common_options", "add_parser", "load_suite"]
 
-SUITES: dict[str, str] = {"perception": "cabletree.bench.perception"}
+SUITES: dict[str, str] = {"perception": "cabletree.bench.perception",
+                          "speed": "cabletree.bench.speed"}
 """Suite name -> module implementing it."""
 
 

@@ -252,7 +252,7 @@ class SimBackend(Backend):
         tcp_y = cable_y - y0
         d = self.cable.diameter_m
         self.moving_body.place(np.array([tcp[0], tcp_y, tcp[2]]), np.zeros(3), d)
-        hold = max(0.5, 1.5 * self.cable.linear_density_kg_per_m * 9.81 * self.cable.length_m
+        hold = max(1.0, 3.0 * self.cable.linear_density_kg_per_m * 9.81 * self.cable.length_m
                    / (2.0 * self.cable.friction))
         width = d - 2.0 * hold / self.servo_options.stiffness_n_per_m
         self._moving.command_width(width, self.limits.moving_gripper.max_current_ma)

@@ -1,0 +1,98 @@
+"""``cabletree bench speed``: how fast the simulator runs (physics only by default).
+
+A 40 s following episode on the nominal (non-random) cable configuration: both grippers
+closed, the moving gripper sliding +x at 0.025 m/s for 0.45 m, then holding still, commanded
+at 125 Hz like a controller would. Reported: the real-time factor (sim time / wall time) and
+physics steps per second, plus the model soundness figures (largest chain stretch, grip normal
+force). Each measurement is one function in :data:`MEASUREMENTS`; add another (e.g. tactile
+rendering time) by appending a function returning a dict of its figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+
+__all__ = ["HELP", "MEASUREMENTS", "configure", "run", "summarise"]
+
+HELP = "simulator speed: real-time factor of a 40 s following episode (physics only)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Options of the speed suite."""
+    parser.add_argument("--cable", default="usb_nylon", help="preset name or cable file")
+    parser.add_argument("--duration", type=float, default=40.0,
+                        help="episode length in sim seconds (default 40)")
+    parser.add_argument("--speed", type=float, default=0.025,
+                        help="following speed, m/s (default 0.025)")
+
+
+def measure_physics(args: argparse.Namespace) -> dict:
+    """The following episode without tactile sensors: RTF and steps/s."""
+    from cabletree.backends.base import Rate
+    from cabletree.backends.pybullet import SimBackend
+
+    with SimBackend(args.cable, seed=args.seed, tactile=False, randomise=False) as sim:
+        arm, clock, truth = sim.arm, sim.clock, sim.truth
+        rate = Rate(clock, 125.0)
+        x0 = arm.tcp_pose().x
+        steps0 = sim.world.steps
+        max_stretch = 0.0
+        normal = []
+        wall0 = time.perf_counter()
+        sampling = 0.0
+        tick = 0
+        while clock.now() < args.duration:
+            moving = arm.tcp_pose().x - x0 < 0.45
+            arm.set_tcp_velocity([args.speed if moving else 0.0, 0, 0, 0, 0, 0], 0.016)
+            rate.sleep()
+            tick += 1
+            if tick % 125 == 0:  # once per sim second; its cost is excluded from the RTF
+                t = time.perf_counter()
+                max_stretch = max(max_stretch, truth.chain_stretch())
+                normal.append(truth.normal_force_n("moving"))
+                sampling += time.perf_counter() - t
+        wall = time.perf_counter() - wall0 - sampling
+        steps = sim.world.steps - steps0
+        return {
+            "cable": sim.cable.name,
+            "sim_time_s": clock.now(),
+            "wall_time_s": wall,
+            "real_time_factor": clock.now() / wall,
+            "steps_per_s": steps / wall,
+            "time_step_s": sim.world.dt,
+            "segments": sim.rope.n_segments,
+            "max_chain_stretch": max_stretch,
+            "mean_normal_force_n": sum(normal) / max(len(normal), 1),
+            "followed_fraction": truth.followed_fraction(),
+        }
+
+
+MEASUREMENTS: list[Callable[[argparse.Namespace], dict]] = [measure_physics]
+"""Each returns a dict merged into the suite's result."""
+
+
+def run(args: argparse.Namespace) -> dict:
+    """Run every measurement and merge their figures."""
+    result: dict = {"suite": "speed", "seed": args.seed}
+    for measure in MEASUREMENTS:
+        result.update(measure(args))
+    return result
+
+
+def summarise(result: dict) -> str:
+    """Human-readable report."""
+    lines = [
+        f"cable {result['cable']}: {result['sim_time_s']:.1f} s simulated in "
+        f"{result['wall_time_s']:.1f} s wall",
+        f"real-time factor {result['real_time_factor']:.2f}, "
+        f"{result['steps_per_s']:.0f} physics steps/s ({result['time_step_s'] * 1e3:.1f} ms "
+        f"steps, {result['segments']} capsules)",
+        f"largest chain stretch {result['max_chain_stretch'] * 100:.2e} %, mean grip normal "
+        f"force {result['mean_normal_force_n']:.2f} N, followed {result['followed_fraction']:.2f}",
+    ]
+    for key, value in result.items():
+        if key.startswith("tactile_"):
+            lines.append(f"{key}: {value}")
+    return "\n".join(lines)
