@@ -402,3 +402,19 @@ def test_fast_graph_height_matches_segment_stamping(theta_deg, bend_per_m):
     peak = exact.max()
     assert peak > 3.0  # pixels of indentation: a real imprint
     assert np.abs(fast - exact).max() < 0.05 * peak
+
+
+def test_sensor_latency_without_polls_records_at_reads():
+    clock = FakeClock()
+    contact = Moving(clock)
+    sensor = SimTactileSensor("moving", contact, clock, seed=2, latency_s=0.05)
+    read_times = [i / 125 for i in range(60)]
+    frames = {}
+    for t in read_times:
+        clock.t = t
+        f = sensor.read()
+        frames[f.seq] = f
+    seq = max(frames)
+    recorded = next(t for t in read_times if math.floor(t * 30 + 1e-6) >= seq)
+    expected = sensor.renderer.render(cable(contact.y_at(recorded)), frame_index=seq)
+    assert np.array_equal(frames[seq].image, expected)

@@ -739,12 +739,13 @@ class SimTactileSensor(TactileSensor):
     Frames are captured at multiples of ``1 / rate_hz`` on the clock and rendered lazily: a
     :meth:`read` renders only when a new capture instant has passed since the last frame.
     With ``latency_s > 0`` the frame returned at time ``t`` is the one captured at
-    ``t - latency_s``; the contact at capture instants is then recorded by :meth:`poll`,
-    which the backend calls after each physics step (without polls the contact at read time
-    is used). Before the first frame is available :meth:`read` returns the reference image
-    with ``seq = -1``. A capture is lost with probability ``drop_probability`` (seeded per
-    capture index); :meth:`read` then keeps returning the previous frame. ``seq`` is the
-    capture index, so skipped or lost frames show as gaps.
+    ``t - latency_s``; the contact at a capture instant is recorded by the first :meth:`poll`
+    or :meth:`read` after it (a backend that polls after every physics step records it within
+    one step; otherwise within one read period). Before the first frame is available
+    :meth:`read` returns the reference image with ``seq = -1``. A capture is lost with
+    probability ``drop_probability`` (seeded per capture index); :meth:`read` then keeps
+    returning the previous frame. ``seq`` is the capture index, so skipped or lost frames show
+    as gaps.
 
     Args:
         name: the sensor's name (``"moving"``, ``"fixed"``).
@@ -835,6 +836,7 @@ class SimTactileSensor(TactileSensor):
 
     def read(self) -> TactileFrame:
         """The latest frame available on the clock (see the class notes)."""
+        self.poll()
         k = self._index(self.clock.now() - self.latency_s)
         if k < self._last_k:
             self.reset()  # the clock went back: a new episode
