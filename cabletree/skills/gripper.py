@@ -4,7 +4,8 @@ Skills ``"gripper.moving"`` and ``"gripper.fixed"``. A grasp closes the fingers 
 current limit (the force bound) and succeeds once the fingers have stopped moving for
 ``settle_s`` on something at least ``min_object_width_m`` wide; closing onto nothing fails.
 An open succeeds once the fingers have stayed within ``tolerance_m`` of the target for
-``settle_s``.
+``settle_s``, or have stopped short of it (blocked by a fixture) after opening by at least
+``min_release_m``.
 Everything goes through the backend's :class:`~cabletree.backends.base.Gripper`; time is the
 backend clock's.
 """
@@ -45,6 +46,9 @@ class GripperSkill:
         self._timeout_s = math.inf
         self._tolerance_m = 0.0
         self._min_object_m = 0.0
+        self._open_start_m = 0.0
+        self._min_release_m = 0.0
+        self._still_m = 0.0
         self._start_s = 0.0
         self._last_width_m = math.nan
         self._still_since_s = 0.0
@@ -68,17 +72,25 @@ class GripperSkill:
         self._min_object_m = min_object_width_m
 
     def start_open(self, width_m: float | None = None, settle_s: float = 0.05,
-                   timeout_s: float = 2.0, tolerance_m: float = 5e-4) -> None:
+                   timeout_s: float = 2.0, tolerance_m: float = 5e-4,
+                   min_release_m: float = 0.005, still_tolerance_m: float = 5e-5) -> None:
         """Begin opening.
 
         Args:
             width_m: opening target (None: fully open).
-            settle_s: the fingers must be at the target this long.
+            settle_s: the fingers must be at the target (or stopped) this long.
             timeout_s: give up (FAILURE) after this long.
             tolerance_m: how close to the target counts as there.
+            min_release_m: stopping short of the target counts as open once the fingers have
+                opened this much (something blocks them; what they held is released).
+            still_tolerance_m: width change per step that still counts as "stopped".
         """
+        start = self.gripper.width()
         sent = self.gripper.open(width_m)
         self._begin("open", sent, settle_s, timeout_s, tolerance_m)
+        self._open_start_m = start
+        self._min_release_m = min_release_m
+        self._still_m = still_tolerance_m
 
     def _begin(self, mode: str, target_m: float, settle_s: float, timeout_s: float,
                tolerance_m: float) -> None:
@@ -99,8 +111,12 @@ class GripperSkill:
             return SkillStatus.FAILURE
         now = self.clock.now()
         width = self.gripper.width()
-        moved = abs(width - self._last_width_m) > self._tolerance_m if self._mode == "grasp" \
-            else abs(width - self._target_m) > self._tolerance_m
+        if self._mode == "grasp":
+            moved = abs(width - self._last_width_m) > self._tolerance_m
+        else:
+            blocked = (abs(width - self._last_width_m) <= self._still_m
+                       and width - self._open_start_m >= self._min_release_m)
+            moved = abs(width - self._target_m) > self._tolerance_m and not blocked
         if moved:
             self._still_since_s = now
         self._last_width_m = width
