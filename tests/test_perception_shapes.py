@@ -52,7 +52,7 @@ def shade(reference: np.ndarray, gx: np.ndarray, gy: np.ndarray, rng: np.random.
     Not the simulator's light model: the calibration must learn whatever mapping it is given.
     """
     g = np.stack([gx, gy], axis=-1) @ LIGHTS.T  # slope toward each light
-    ratio = 1.0 + 0.6 * np.tanh(1.2 * g) + 0.1 * (gx * gx + gy * gy) ** 0.5
+    ratio = 1.0 + 0.6 * np.tanh(1.2 * g) + 0.1 * np.hypot(gx, gy)[..., None]
     img = reference.astype(float) * ratio + rng.normal(0.0, noise, reference.shape)
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 

@@ -164,15 +164,22 @@ _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 def estimate_press(image: np.ndarray, reference: np.ndarray, radius_m: float,
-                   geometry: SensorGeometry, threshold: float = 20.0) -> BallPress:
+                   geometry: SensorGeometry, markers: MarkerParams | None = None,
+                   noise_factor: float = 6.0) -> BallPress:
     """Centre and depth of a ball press measured from its image.
+
+    The pressed region is where the colour ratio to the no-contact frame departs from 1 by
+    more than ``noise_factor`` times the image's own noise level (markers left out); its outer
+    contour, holes filled (the flat top of a deep press barely changes colour), gives the
+    centre and the contact radius, and the contact radius and ball radius give the depth.
 
     Args:
         image: ``H x W x 3`` uint8 press frame.
         reference: ``H x W x 3`` uint8 no-contact frame.
         radius_m: the ball's radius.
         geometry: sensor geometry.
-        threshold: colour change (sum over channels, grey levels) that counts as pressed.
+        markers: marker detection settings (default: :class:`MarkerParams`'s).
+        noise_factor: threshold in units of the robust noise level.
 
     Returns:
         The press with centre and depth filled in.
@@ -180,16 +187,29 @@ def estimate_press(image: np.ndarray, reference: np.ndarray, radius_m: float,
     Raises:
         ConfigError: no pressed region is visible.
     """
-    diff = np.abs(image.astype(np.int16) - reference.astype(np.int16)).sum(axis=2)
-    diff = cv2.GaussianBlur(diff.astype(np.float32), (0, 0), 2.0)
-    mask = (diff > threshold).astype(np.uint8)
-    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n < 2:
+    markers = markers or MarkerParams()
+    change = np.abs(np.log((image.astype(np.float32) + 0.5) / (reference.astype(np.float32)
+                                                                + 0.5))).sum(axis=2)
+    hidden = cv2.dilate(cv2.bitwise_or(marker_mask(image, markers),
+                                       marker_mask(reference, markers)), _CROSS) > 0
+    change[hidden] = 0.0
+    blur_px = 1.5
+    change = cv2.GaussianBlur(change, (0, 0), blur_px)
+    visible = change[~hidden]
+    med = float(np.median(visible))
+    noise = 1.4826 * float(np.median(np.abs(visible - med)))
+    mask = (change > med + noise_factor * max(noise, 1e-3)).astype(np.uint8)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
         raise ConfigError("a calibration press shows no contact")
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    u, v = centroids[k]
-    area_m2 = stats[k, cv2.CC_STAT_AREA] * geometry.m_per_px ** 2
-    a = min(math.sqrt(area_m2 / math.pi), 0.99 * radius_m)
+    outer = max(contours, key=cv2.contourArea)
+    m = cv2.moments(outer)
+    if m["m00"] <= 0:
+        raise ConfigError("a calibration press shows no contact")
+    u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
+    area_m2 = m["m00"] * geometry.m_per_px ** 2
+    # the blur moved the low threshold's crossing outward by about its width
+    a = min(math.sqrt(area_m2 / math.pi) - blur_px * geometry.m_per_px, 0.99 * radius_m)
     x, y = geometry.to_metres(u, v)
     depth = radius_m - math.sqrt(radius_m ** 2 - a ** 2)
     return BallPress(float(x), float(y), radius_m, depth)
