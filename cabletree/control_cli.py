@@ -23,7 +23,7 @@ import json
 import math
 import shlex
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -122,7 +122,9 @@ def follow_stroke(
     Per arm cycle: a new moving-sensor frame is turned into an estimate; alpha comes from the
     TCP pose, the measured y and the fixed gripper's calibrated pose; the pose controller's
     twist is sent; every grip period the grip controller's opening velocity is integrated
-    into the finger width target. The moving gripper must already hold the cable.
+    into the finger width target. The moving gripper must already hold the cable. An
+    estimate whose y lies off the pad is treated as invalid; while estimates are invalid the
+    last valid state is held and the grip controller sees quality 0.
 
     Args:
         backend: the robot.
@@ -141,6 +143,7 @@ def follow_stroke(
     fixed = fixed_gripper or backend.landmarks().get("fixed_gripper", DEFAULT_FIXED_GRIPPER)
     clock, arm, gripper = backend.clock, backend.arm, backend.moving_gripper
     sensor = backend.sensors["moving"]
+    half_pad_m = sensor.geometry.size_m[1] / 2.0
     out = StrokeResult()
     if fall is not None:
         fall.reset()
@@ -166,6 +169,9 @@ def follow_stroke(
             phi_sum, phi_n = 0.0, 0
             last_seq = frame.seq
             last = estimate(frame)
+            if last.valid and not abs(last.y) <= half_pad_m:
+                # A cable centre off the pad is a perception failure, not a measurement.
+                last = replace(last, valid=False)
             good = bool(last.valid and last.quality >= 0.5)
             if last.valid:
                 state = np.array([last.y, last.theta,

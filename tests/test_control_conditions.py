@@ -5,7 +5,7 @@ import math
 from cabletree.control.conditions import FallCheck, FallLimits
 from cabletree.types import CableEstimate
 
-LIM = FallLimits(max_abs_y_m=0.005, max_abs_theta_rad=0.5, lost_frames=3)
+LIM = FallLimits(max_abs_y_m=0.005, max_abs_theta_rad=0.5, lost_frames=3, confirm_frames=2)
 
 
 def est(y=0.0, theta=0.0, quality=1.0, valid=True):
@@ -18,13 +18,23 @@ def test_centred_cable_is_safe():
     assert check.reason == ""
 
 
-def test_offset_or_angle_at_the_limit_triggers():
+def test_offset_or_angle_at_the_limit_for_two_frames_triggers():
     check = FallCheck(LIM)
     assert not check.update(est(y=0.0049))
-    assert check.update(est(y=-0.0051))
+    assert not check.update(est(y=-0.0051))  # one frame: could be an outlier
+    assert check.update(est(y=-0.0052))
     assert "|y|" in check.reason
-    assert check.update(est(theta=-math.radians(35)))
+    check.reset()
+    assert not check.update(est(theta=-math.radians(35)))
+    assert check.update(est(theta=math.radians(31)))
     assert "theta" in check.reason
+
+
+def test_a_single_outlier_is_forgiven():
+    check = FallCheck(LIM)
+    assert not check.update(est(y=0.09))
+    assert not check.update(est(y=0.001))
+    assert not check.update(est(y=0.09))
 
 
 def test_lost_imprint_triggers_only_after_consecutive_frames():
