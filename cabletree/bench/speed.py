@@ -16,7 +16,8 @@ from collections.abc import Callable
 
 __all__ = ["HELP", "MEASUREMENTS", "configure", "run", "summarise"]
 
-HELP = "simulator speed: real-time factor of a 40 s following episode (physics only)"
+HELP = ("simulator speed: real-time factor of a 40 s following episode (physics only, and "
+        "with both tactile sensors), tactile render time")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -26,6 +27,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="episode length in sim seconds (default 40)")
     parser.add_argument("--speed", type=float, default=0.025,
                         help="following speed, m/s (default 0.025)")
+    parser.add_argument("--no-tactile", action="store_true",
+                        help="skip the tactile rendering time and the episode with sensors")
 
 
 def measure_physics(args: argparse.Namespace) -> dict:
@@ -69,7 +72,55 @@ def measure_physics(args: argparse.Namespace) -> dict:
         }
 
 
-MEASUREMENTS: list[Callable[[argparse.Namespace], dict]] = [measure_physics]
+def measure_tactile(args: argparse.Namespace) -> dict:
+    """Tactile rendering time per frame, and the following episode with both sensors at 30 Hz.
+
+    The render time is the median over a seeded mix of following contacts at 240 x 320 with
+    OpenCV on one thread (``render_time_ms``). The episode is the one of
+    :func:`measure_physics` with both sensors read every control tick (so each renders at its
+    30 Hz capture rate), OpenCV on one thread; its RTF includes the simulator's contact query.
+    """
+    if args.no_tactile:
+        return {}
+    import cv2
+
+    from cabletree.backends.base import Rate
+    from cabletree.backends.pybullet import SimBackend
+    from cabletree.backends.pybullet.tactile import render_time_ms
+
+    render = render_time_ms(frames=300, seed=args.seed, threads=1)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with SimBackend(args.cable, seed=args.seed, randomise=False) as sim:
+            arm, clock, sensors = sim.arm, sim.clock, list(sim.sensors.values())
+            rate = Rate(clock, 125.0)
+            x0 = arm.tcp_pose().x
+            reading = 0.0
+            wall0 = time.perf_counter()
+            while clock.now() < args.duration:
+                moving = arm.tcp_pose().x - x0 < 0.45
+                arm.set_tcp_velocity([args.speed if moving else 0.0, 0, 0, 0, 0, 0], 0.016)
+                t = time.perf_counter()
+                for sensor in sensors:
+                    sensor.read()
+                reading += time.perf_counter() - t
+                rate.sleep()
+            wall = time.perf_counter() - wall0
+            frames = sum(s.frames_rendered for s in sensors)
+            sim_time = clock.now()
+    finally:
+        cv2.setNumThreads(threads)
+    return {
+        "tactile_ms_per_frame": render["median_ms"],
+        "tactile_ms_per_frame_p90": render["p90_ms"],
+        "real_time_factor_with_tactile": sim_time / wall,
+        "tactile_frames_rendered": frames,
+        "tactile_ms_per_read_frame": reading / max(frames, 1) * 1e3,
+    }
+
+
+MEASUREMENTS: list[Callable[[argparse.Namespace], dict]] = [measure_physics, measure_tactile]
 """Each returns a dict merged into the suite's result."""
 
 
@@ -93,6 +144,6 @@ def summarise(result: dict) -> str:
         f"force {result['mean_normal_force_n']:.2f} N, followed {result['followed_fraction']:.2f}",
     ]
     for key, value in result.items():
-        if key.startswith("tactile_"):
+        if key.startswith("tactile_") or key.endswith("_with_tactile"):
             lines.append(f"{key}: {value}")
     return "\n".join(lines)
