@@ -785,6 +785,7 @@ class TreeSet:
                               f"{did_you_mean(str(name), self.trees)}")])
         builder = _Builder(self, context)
         root = builder.instance(self.trees[name], "/", {}, name)
+        builder.check_wiring()
         if builder.problems:
             raise TreeError(builder.problems)
         assert root is not None
@@ -814,6 +815,21 @@ class _Builder:
         self.check_skills = context is not None
         self._namespaces: set[str] = set()
         self._counter = itertools.count()
+        # blackboard key -> (direction, type, where, behaviour, port) of every port on it
+        self.wiring: dict[str, list[tuple[str, Any, Location, str, str]]] = {}
+
+    def check_wiring(self) -> None:
+        """Every port reading a key must accept what the ports writing it produce."""
+        for key, ends in self.wiring.items():
+            writers = [e for e in ends if e[0] == "out"]
+            for _, tp, loc, target, port in (e for e in ends if e[0] == "in"):
+                for _, wtp, wloc, wtarget, wport in writers:
+                    if (isinstance(tp, type) and isinstance(wtp, type)
+                            and not issubclass(wtp, tp)):
+                        self.problems.append((loc, (
+                            f"port '{port}' of '{target}' reads '{key}' as "
+                            f"{registry.type_name(tp)}, but port '{wport}' of '{wtarget}' "
+                            f"({wloc}) writes {registry.type_name(wtp)} there")))
 
     def instance(self, tree: TreeDef, namespace: str, scope: dict[str, _Binding],
                  instance_name: str) -> py_trees.behaviour.Behaviour | None:
@@ -890,6 +906,8 @@ class _Builder:
             assert port is not None
             if binding.key is not None:
                 remappings[port_name] = binding.key
+                self.wiring.setdefault(binding.key, []).append(
+                    (port.direction, port.info.data_type, value.loc, spec.target, port_name))
                 continue
             if port.direction == "out":
                 self.problems.append((value.loc, f"output port '{port_name}' of "
