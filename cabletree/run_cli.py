@@ -53,6 +53,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("tree", help="tree file")
     p.add_argument("--tree-name", metavar="NAME", help="tree of the file (default: main)")
     p.add_argument("--dot", action="store_true", help="print Graphviz dot instead")
+    p.add_argument("--ports", action="store_true",
+                   help="also list each behaviour's parameters and its ports' blackboard keys")
     p.set_defaults(func=_show)
 
     p = subparsers.add_parser("list", help="the registered behaviours, their params and ports",
@@ -86,6 +88,7 @@ def _check(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     import py_trees
 
+    from cabletree.behaviours.registry import RobotBehaviour
     from cabletree.tree_loader import load_trees
 
     root = load_trees(args.tree).build(None, args.tree_name)
@@ -93,6 +96,16 @@ def _show(args: argparse.Namespace) -> int:
         print(py_trees.display.dot_tree(root).to_string())
     else:
         print(py_trees.display.ascii_tree(root), end="")
+    if args.ports:
+        print("\nbehaviours:")
+        for node in root.iterate():
+            if not isinstance(node, RobotBehaviour):
+                continue
+            params = ", ".join(f"{k}={v!r}" for k, v in node.params.items())
+            print(f"  {node.name} [{type(node).__name__}] {params}")
+            for port in (*node.input_ports(), *node.output_ports()):
+                arrow = "<-" if port in node.input_ports() else "->"
+                print(f"      {port} {arrow} {node._get_blackboard_key(port)}")
     return 0
 
 

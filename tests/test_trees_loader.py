@@ -183,3 +183,11 @@ def test_show_ascii_and_dot(capsys):
     assert main(["show", path, "--dot"]) == 0
     dot = capsys.readouterr().out
     assert dot.lstrip().startswith("digraph") and "FeedToFixedGripper" in dot
+
+
+def test_show_ports_lists_the_wiring(capsys):
+    assert main(["show", str(ROOT / "trees" / "headphone_insertion.yaml"), "--ports"]) == 0
+    out = capsys.readouterr().out
+    assert "jack_pose -> /jack_pose" in out and "jack_pose <- /jack_pose" in out
+    assert "travelled_m -> /follow_to_end/regular_regrasp/travelled_m" in out
+    assert "inserted -> /inserted" in out
