@@ -62,6 +62,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="arc length per frame in the sweeps (default 1.5: 0.045 m/s at 30 Hz)")
     parser.add_argument("--timing-frames", type=int, default=400,
                         help="frames timed for frames_per_s (default 400)")
+    parser.add_argument("--marker-scale", type=int, default=2, choices=[1, 2],
+                        help="find markers at full resolution (1) or half (2) (default 2)")
     parser.add_argument("--save-calibration", metavar="FILE",
                         help="also write the calibration to FILE (.npz)")
 
@@ -271,7 +273,7 @@ def run(args: argparse.Namespace) -> dict:
         calibration = calibrate(presses, renderer.reference(), geometry)
         if args.save_calibration:
             calibration.save(args.save_calibration)
-        pipeline = TactilePipeline(calibration)
+        pipeline = TactilePipeline(calibration, marker_scale=args.marker_scale)
         keep: list[np.ndarray] = []
         scored = _accuracy(renderer, pipeline, args, keep)
         plug = _plug_sweeps(renderer, pipeline, args) if args.plug_sweeps else {}

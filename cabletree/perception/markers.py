@@ -11,7 +11,7 @@ neighbours' displacement. Everything is deterministic.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -19,7 +19,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-__all__ = ["MarkerParams", "MarkerTracker", "detect_markers", "marker_mask", "markers_from_mask"]
+__all__ = ["MarkerParams", "MarkerTracker", "detect_markers", "marker_mask", "markers_from_mask",
+           "scaled_params"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,16 @@ class MarkerParams:
     gate: float = 0.45
     smoothness: float = 1.0
     consistent: float = 0.1
+
+
+def scaled_params(params: MarkerParams, scale: int) -> MarkerParams:
+    """The same detection settings for an image downsampled by ``scale``."""
+    if scale == 1:
+        return params
+    block = max(3, 2 * round(params.block_px / scale / 2) + 1)
+    return replace(params, block_px=block,
+                   min_area_px=max(1, round(params.min_area_px / scale ** 2)),
+                   max_area_px=max(2, round(params.max_area_px / scale ** 2)))
 
 
 def marker_mask(image: np.ndarray, params: MarkerParams = MarkerParams()) -> np.ndarray:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from cabletree.perception.calibration import Calibration, downsample, marker_pixels
+from cabletree.perception.calibration import Calibration, downsample
 from cabletree.perception.contact import (
     ContactParams,
     ContactShape,
@@ -25,12 +25,14 @@ from cabletree.perception.markers import (
     MarkerTracker,
     marker_mask,
     markers_from_mask,
+    scaled_params,
 )
 from cabletree.types import CableEstimate, TactileFrame
 
 __all__ = ["Observation", "TactilePipeline"]
 
 _DEFAULT_MARKERS = MarkerParams()
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 @dataclass(frozen=True)
@@ -68,11 +70,14 @@ class TactilePipeline:
         flatten_m: side of the square window of the morphological top-hat that takes the
             untouched gel as depth zero; wider than the widest imprint (the plug housing, a
             7 mm cable at full load). None: use ``baseline_quantile`` instead.
+        marker_scale: find the markers at full resolution (1) or on the downsampled image
+            (the calibration's scale, default: 4x fewer pixels, and the same friction
+            accuracy in the bench).
     """
 
     def __init__(self, calibration: Calibration, contact: ContactParams | None = None,
                  markers: MarkerParams | None = _DEFAULT_MARKERS, baseline_quantile: float = 0.3,
-                 fill_px: int = 7, flatten_m: float | None = 6.5e-3):
+                 fill_px: int = 7, flatten_m: float | None = 6.5e-3, marker_scale: int = 2):
         self.calibration = calibration
         self.contact_params = contact or ContactParams()
         self.marker_params = markers or MarkerParams()
@@ -86,13 +91,31 @@ class TactilePipeline:
             self._flatten = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         h, w = calibration.reference_small.shape[:2]
         self._solver = PoissonSolver(h, w)
-        ref_mask = marker_mask(calibration.reference, self.marker_params)
-        self._ref_marker_px = marker_pixels(calibration.reference, calibration.scale,
-                                            self.marker_params, ref_mask)
+        if marker_scale not in (1, calibration.scale):
+            raise ValueError(f"marker_scale must be 1 or the calibration's scale "
+                             f"{calibration.scale}, got {marker_scale}")
+        self.marker_scale = marker_scale
+        self._marker_params_at_scale = scaled_params(self.marker_params, marker_scale)
+        ref_dots, self._ref_marker_px = self._dots(calibration.reference,
+                                                   calibration.reference_small)
         self._tracker: MarkerTracker | None = None
         if self.track_markers:
-            self._tracker = MarkerTracker(markers_from_mask(ref_mask, self.marker_params),
-                                          self.marker_params)
+            self._tracker = MarkerTracker(self._centroids(ref_dots), self.marker_params)
+
+    def _dots(self, image: np.ndarray, small: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Marker mask at the marker scale, and the marker pixels at the depth scale."""
+        s = self.calibration.scale
+        if self.marker_scale == 1:
+            dots = marker_mask(image, self.marker_params)
+            return dots, cv2.dilate(downsample(dots, s), _CROSS) > 0
+        dots = marker_mask(small, self._marker_params_at_scale)
+        return dots, cv2.dilate(dots, _CROSS) > 0
+
+    def _centroids(self, dots: np.ndarray) -> np.ndarray:
+        """Marker centroids in full-resolution pixels."""
+        pts = markers_from_mask(dots, self._marker_params_at_scale)
+        f = self.marker_scale
+        return pts * f + (f - 1) / 2.0 if f != 1 else pts
 
     @property
     def tracker(self) -> MarkerTracker | None:
@@ -104,17 +127,20 @@ class TactilePipeline:
         if self._tracker is not None:
             self._tracker.reset()
 
-    def depth(self, image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    def depth(self, image: np.ndarray) -> np.ndarray:
         """Indentation depth of an image at the pipeline's scale, metres, ~0 off contact.
 
         Args:
             image: ``H x W x 3`` uint8 tactile image.
-            mask: the image's :func:`marker_mask`, if already computed.
         """
+        small = downsample(image, self.calibration.scale)
+        return self._depth(small, self._dots(image, small)[1])
+
+    def _depth(self, small: np.ndarray, marker_px: np.ndarray) -> np.ndarray:
         cal = self.calibration
-        gx, gy = cal.slopes(downsample(image, cal.scale))
+        gx, gy = cal.slopes(small)
         # markers hide the shading: take their slopes from the pixels around them
-        hidden = self._ref_marker_px | marker_pixels(image, cal.scale, self.marker_params, mask)
+        hidden = self._ref_marker_px | marker_px
         seen = (~hidden).astype(np.float32)
         k = (self.fill_px, self.fill_px)
         weight = cv2.boxFilter(seen, -1, k, normalize=False)
@@ -156,13 +182,14 @@ class TactilePipeline:
         if image.shape != (g.height_px, g.width_px, 3):
             raise ValueError(f"frame from sensor '{frame.sensor}' is {image.shape}, the "
                              f"calibration is for {g.height_px}x{g.width_px}x3")
-        dots = marker_mask(image, self.marker_params)
-        depth = self.depth(image, dots)
+        small = downsample(image, self.calibration.scale)
+        dots, marker_px = self._dots(image, small)
+        depth = self._depth(small, marker_px)
         mask = contact_mask(depth, self.contact_params)
         shape = measure_contact(depth, self.calibration.step_m, self.contact_params, mask)
         d_m = 0.0
         if self._tracker is not None:
-            disp = self._tracker.update(markers_from_mask(dots, self.marker_params))
+            disp = self._tracker.update(self._centroids(dots))
             d_m = float(np.hypot(*disp.mean(axis=0))) * g.m_per_px
             found = self._tracker.found.copy()
         else:
