@@ -44,7 +44,8 @@ from cabletree.control.pose import PoseController, alpha_from_measurements, phi_
 from cabletree.errors import ConfigError, Location
 from cabletree.types import CableEstimate, Pose, TactileFrame
 
-__all__ = ["StrokeResult", "StrokeSettings", "add_parser", "fit_data_file", "follow_stroke",
+__all__ = ["CollectSettings", "StrokeResult", "StrokeSettings", "add_parser",
+           "calibrate_sim_sensor", "collect", "fit_data_file", "follow_stroke",
            "read_data_file"]
 
 DEFAULT_FIXED_GRIPPER = Pose(0.0, 0.0, 0.30)
@@ -210,6 +211,188 @@ def follow_stroke(
     return out
 
 
+# ----------------------------------------------------------------------------- collect
+
+
+@dataclass(frozen=True)
+class CollectSettings:
+    """Data collection with the P + noise controller (DESIGN §8).
+
+    Args:
+        samples: valid samples to collect (the paper: about 2000).
+        seed: base seed; trajectory i starts from the sim configuration ``seed * 1000 + i``
+            and draws its controller noise from the same seed.
+        speed_m_s: constant x speed (the paper fitted at 0.025 m/s).
+        kp_v_per_s: the P controller's gain on y.
+        noise_m_s: half-width of its uniform noise (the paper: 0.01 m/s).
+        max_trajectories: give up after this many trajectories.
+        min_frames: trajectories with fewer frames are dropped (too short to differentiate).
+        calibration_presses: ball presses recorded to calibrate the simulated sensor.
+    """
+
+    samples: int = 2000
+    seed: int = 0
+    speed_m_s: float = 0.025
+    kp_v_per_s: float = 2.0
+    noise_m_s: float = 0.01
+    max_trajectories: int = 40
+    min_frames: int = 15
+    calibration_presses: int = 30
+
+
+def calibrate_sim_sensor(sensor: Any, presses: int, seed: int) -> Any:
+    """Calibrate perception for a simulated sensor as a user calibrates a real one.
+
+    The user presses a ball of known radius at several places and records the frames; in the
+    sim the sensor's renderer provides those frames (:meth:`calibration_set`), and the
+    perception package builds its colour -> slope table from them.
+
+    Args:
+        sensor: a ``SimTactileSensor``.
+        presses: number of ball presses.
+        seed: which presses.
+
+    Returns:
+        The perception :class:`~cabletree.perception.calibration.Calibration`.
+    """
+    from cabletree.perception.calibration import calibrate
+
+    return calibrate(sensor.renderer.calibration_set(presses, seed=seed),
+                     sensor.reference().image)
+
+
+def collect(cable: str, settings: CollectSettings, command: str = "",
+            progress: Callable[[str], None] | None = None,
+            backend_factory: Callable[[Any, int], Any] | None = None,
+            perception_factory: Callable[[Any], Any] | None = None) -> dict[str, Any]:
+    """Run the P + noise controller in the sim over seeded initial configurations.
+
+    Per trajectory: reset the sim, reset perception and the controllers, run one following
+    stroke (:func:`follow_stroke`) until the workspace bound, the about-to-fall check or the
+    time limit, and log the perception estimates, never the truth, as the model's data. The
+    simulator's true state at each frame is stored beside them (``truth_state``) for judging
+    perception only; fitting never reads it.
+
+    Args:
+        cable: preset name or cable file.
+        settings: what to collect.
+        command: the command line to record.
+        progress: called with one line per trajectory.
+        backend_factory: ``(cable spec, seed) -> backend`` with ground truth (default: the
+            PyBullet ``SimBackend``); for tests.
+        perception_factory: ``backend -> object with estimate(frame) and reset()`` (default:
+            a :class:`TactilePipeline` calibrated by :func:`calibrate_sim_sensor`).
+
+    Returns:
+        The arrays and scalars of the data file (see the module docstring).
+    """
+    from cabletree.cables import load_cable
+    from cabletree.control.grip import GripConfig
+    from cabletree.control.pose import PController
+
+    if backend_factory is None:
+        from cabletree.backends.pybullet.backend import SimBackend
+
+        def backend_factory(spec: Any, seed: int) -> Any:
+            return SimBackend(spec, seed=seed)
+
+    if perception_factory is None:
+        from cabletree.perception.pipeline import TactilePipeline
+
+        def perception_factory(backend: Any) -> Any:
+            return TactilePipeline(calibrate_sim_sensor(
+                backend.sensors["moving"], settings.calibration_presses, settings.seed))
+
+    spec = load_cable(cable)
+    rows: dict[str, list] = {k: [] for k in ("state", "phi", "valid", "trajectory", "stamp_s",
+                                             "friction_d", "quality", "width_m", "truth")}
+    seeds: list[int] = []
+    reasons: list[str] = []
+    travels: list[float] = []
+    n_valid = 0
+    stroke = StrokeSettings(speed_m_s=settings.speed_m_s)
+    with backend_factory(spec, settings.seed * 1000) as backend:
+        pipeline = perception_factory(backend)
+        grip = GripController(GripConfig())
+        fall = FallCheck()
+        for i in range(settings.max_trajectories):
+            if n_valid >= settings.samples:
+                break
+            traj_seed = settings.seed * 1000 + i
+            backend.reset(traj_seed)
+            pipeline.reset()
+            grip.reset()
+            truth: list[list[float]] = []
+
+            def estimate(frame: TactileFrame, _truth: list = truth) -> CableEstimate:
+                st = backend.truth.cable_state()
+                _truth.append([st.y, st.theta, st.alpha])
+                return pipeline.estimate(frame)
+
+            res = follow_stroke(backend, estimate, PController(
+                settings.kp_v_per_s, settings.noise_m_s, seed=traj_seed), grip, stroke, fall)
+            line = (f"trajectory {i} (seed {traj_seed}): {len(res.state)} frames, "
+                    f"travel {res.travel_m:.3f} m, ended by {res.reason}")
+            if len(res.state) < settings.min_frames:
+                if progress:
+                    progress(line + " (too short, dropped)")
+                continue
+            valid = _mark_gaps(np.array(res.valid, bool), np.array(res.stamp_s),
+                               np.array(res.phi))
+            keep = len(valid)
+            remaining = settings.samples - n_valid
+            if int(valid.sum()) > remaining:  # stop exactly at the requested count
+                keep = int(np.searchsorted(np.cumsum(valid), remaining)) + 1
+            n_valid += int(valid[:keep].sum())
+            for key, values in (("state", res.state), ("phi", res.phi), ("valid", valid),
+                                ("stamp_s", res.stamp_s), ("friction_d", res.friction_d),
+                                ("quality", res.quality), ("width_m", res.width_m),
+                                ("truth", truth)):
+                rows[key].extend(list(values)[:keep])
+            rows["trajectory"].extend([len(seeds)] * keep)
+            seeds.append(traj_seed)
+            reasons.append(res.reason)
+            travels.append(res.travel_m)
+            if progress:
+                progress(line)
+    stamps = np.array(rows["stamp_s"])
+    traj = np.array(rows["trajectory"], dtype=np.int64)
+    same = np.diff(traj) == 0
+    dt = float(np.median(np.diff(stamps)[same])) if np.any(same) else 1.0 / 30.0
+    return {
+        "state": np.array(rows["state"], float).reshape(-1, 3),
+        "phi": np.array(rows["phi"], float),
+        "valid": np.array(rows["valid"], bool),
+        "trajectory": traj,
+        "stamp_s": stamps,
+        "friction_d": np.array(rows["friction_d"], float),
+        "quality": np.array(rows["quality"], float),
+        "width_m": np.array(rows["width_m"], float),
+        "truth_state": np.array(rows["truth"], float).reshape(-1, 3),
+        "trajectory_seeds": np.array(seeds, dtype=np.int64),
+        "end_reasons": np.array(reasons, dtype=str),
+        "travel_m": np.array(travels, float),
+        "dt_s": dt,
+        "speed_m_s": settings.speed_m_s,
+        "kp_v_per_s": settings.kp_v_per_s,
+        "noise_m_s": settings.noise_m_s,
+        "seed": settings.seed,
+        "cable": spec.name,
+        "command": command,
+        "n_valid": n_valid,
+    }
+
+
+def _mark_gaps(valid: np.ndarray, stamps: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Invalidate samples after a lost frame and samples without a measured input."""
+    out = valid & np.isfinite(phi)
+    if len(stamps) > 2:
+        d = np.diff(stamps)
+        period = float(np.median(d))
+        out[1:] &= d < 1.5 * period
+    return out
+
+
 # ----------------------------------------------------------------------------- fit
 
 _REQUIRED = ("state", "phi", "trajectory", "dt_s")
@@ -307,7 +490,7 @@ def fit_data_file(data_path: str | Path, *, split: str = "trajectory", seed: int
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``fit`` (and ``collect`` once the simulator side is in place)."""
+    """Register ``fit`` and ``collect``."""
     p = subparsers.add_parser(
         "fit", help="fit the linear cable model and its LQR gain to collected data",
         description="Fit x_dot = A x + B u (least squares, 80/20 split by trajectory) to a "
@@ -322,6 +505,68 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="Savitzky-Golay smoothing window, samples (odd, default 9)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run_fit)
+
+    c = subparsers.add_parser(
+        "collect", help="collect model data in the sim with the P + noise controller",
+        description="Run the paper's data-collection controller (v_y = Kp_v y + N, N uniform "
+        "in [-noise, noise], constant v_x) with the grip controller in the simulator, over "
+        "seeded initial cable configurations, logging perception estimates and inputs.")
+    c.add_argument("--cable", default="usb_nylon", help="preset name or cable file")
+    c.add_argument("--samples", type=int, default=2000, help="valid samples (default 2000)")
+    c.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    c.add_argument("--out", required=True, help="data file to write (.npz)")
+    c.add_argument("--speed", type=float, default=0.025, help="x speed, m/s (default 0.025)")
+    c.add_argument("--kp-v", type=float, default=2.0, help="P gain on y, 1/s (default 2)")
+    c.add_argument("--noise", type=float, default=0.01,
+                   help="uniform noise half-width, m/s (default 0.01)")
+    c.add_argument("--max-trajectories", type=int, default=40,
+                   help="give up after this many trajectories (default 40)")
+    c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.set_defaults(func=_run_collect)
+
+
+def _run_collect(args: argparse.Namespace) -> int:
+    import sys
+
+    if args.samples < 50:
+        raise ConfigError(f"--samples must be >= 50, got {args.samples}")
+    if not (math.isfinite(args.speed) and 0 < args.speed <= 0.2):
+        raise ConfigError(f"--speed must be in (0, 0.2] m/s, got {args.speed}")
+    if not (math.isfinite(args.noise) and args.noise >= 0) or not math.isfinite(args.kp_v):
+        raise ConfigError(f"--kp-v must be finite and --noise >= 0, got {args.kp_v}, "
+                          f"{args.noise}")
+    command = shlex.join(["cabletree", "collect", "--cable", args.cable, "--samples",
+                          str(args.samples), "--seed", str(args.seed), "--out", args.out,
+                          "--speed", f"{args.speed:g}", "--kp-v", f"{args.kp_v:g}",
+                          "--noise", f"{args.noise:g}"])
+    settings = CollectSettings(samples=args.samples, seed=args.seed, speed_m_s=args.speed,
+                               kp_v_per_s=args.kp_v, noise_m_s=args.noise,
+                               max_trajectories=args.max_trajectories)
+    progress = None if args.json else (lambda line: print(line, file=sys.stderr))
+    data = collect(args.cable, settings, command, progress)
+    try:
+        np.savez_compressed(args.out, **data)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the data: {exc.strerror}", Location(args.out)) from None
+    v = data["valid"]
+    err = data["state"][v] - data["truth_state"][v]
+    rms = np.sqrt(np.mean(err ** 2, axis=0)) if len(err) else np.full(3, np.nan)
+    report = {
+        "out": args.out, "cable": str(data["cable"]), "samples": int(v.sum()),
+        "rows": len(v), "trajectories": len(data["trajectory_seeds"]),
+        "end_reasons": [str(r) for r in data["end_reasons"]], "dt_s": data["dt_s"],
+        "estimate_rms_error": dict(zip(STATE_NAMES, rms.tolist(), strict=True)),
+        "complete": bool(v.sum() >= args.samples),
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"{report['samples']} valid samples in {report['trajectories']} trajectories "
+              f"(dt {data['dt_s'] * 1e3:.1f} ms); perception RMS error vs sim truth: y "
+              f"{rms[0] * 1e3:.2f} mm, theta {math.degrees(rms[1]):.1f} deg, alpha "
+              f"{math.degrees(rms[2]):.2f} deg")
+        print(f"wrote {args.out}")
+    return 0 if report["complete"] else 1
 
 
 def _run_fit(args: argparse.Namespace) -> int:

@@ -49,3 +49,83 @@ def test_fit_user_errors_exit_2(tmp_path, capsys):
     np.savez(bad, state=np.zeros((10, 3)), phi=np.zeros(10), dt_s=0.03)
     assert main(["fit", str(bad), "--out", str(tmp_path / "m.json")]) == 2
     assert "trajectory" in capsys.readouterr().err
+
+
+class _Truth:
+    def __init__(self, world):
+        self.world = world
+
+    def cable_state(self):
+        from cabletree.types import CableState
+
+        w = self.world
+        return CableState(float(w.cable[0]), float(w.cable[1]), w.alpha())
+
+
+def _fake_backend(spec, seed):
+    from test_control_follow import FakeBackend, World
+
+    class Resettable(FakeBackend):
+        def reset(self, seed):
+            rng = np.random.default_rng(seed)
+            fresh = World(rng.uniform(-0.002, 0.002), rng.uniform(-0.2, 0.2))
+            self.world.__dict__.update(fresh.__dict__)
+            self.truth = _Truth(self.world)
+
+    backend = Resettable(World())
+    backend.reset(seed)
+    return backend
+
+
+class _Perception:
+    def __init__(self, backend):
+        self.backend = backend
+
+    def reset(self):
+        pass
+
+    def estimate(self, frame):
+        from test_control_follow import estimator
+
+        return estimator(self.backend.world)(frame)
+
+
+def test_collect_then_fit_on_a_fake_plant(tmp_path, capsys, monkeypatch):
+    from cabletree import control_cli
+
+    real_collect = control_cli.collect
+
+    def fake_collect(cable, settings, command, progress):
+        return real_collect(cable, settings, command, progress,
+                            backend_factory=_fake_backend, perception_factory=_Perception)
+
+    monkeypatch.setattr(control_cli, "collect", fake_collect)
+    data = tmp_path / "d.npz"
+    assert main(["collect", "--samples", "600", "--seed", "3", "--out", str(data),
+                 "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["samples"] == 600 and report["complete"]
+    assert report["trajectories"] >= 2
+    # The fake's estimates are its truth, so the logged error must vanish.
+    assert max(report["estimate_rms_error"].values()) < 1e-9
+    loaded = np.load(data)
+    assert int(loaded["valid"].sum()) == 600
+    assert str(loaded["command"]).startswith("cabletree collect --cable usb_nylon")
+    # Same seed, same data, bit for bit.
+    again = tmp_path / "again.npz"
+    assert main(["collect", "--samples", "600", "--seed", "3", "--out", str(again),
+                 "--json"]) == 0
+    capsys.readouterr()
+    np.testing.assert_array_equal(np.load(again)["state"], loaded["state"])
+    out = tmp_path / "m.json"
+    assert main(["fit", str(data), "--out", str(out), "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)
+    assert fit["r2"]["y"] > 0.9 and fit["r2"]["theta"] > 0.9
+    assert fit["closed_loop_eigenvalues_real_max"] < 0
+
+
+def test_collect_refuses_bad_arguments(tmp_path, capsys):
+    assert main(["collect", "--samples", "10", "--out", str(tmp_path / "d.npz")]) == 2
+    assert "--samples" in capsys.readouterr().err
+    assert main(["collect", "--speed", "-1", "--out", str(tmp_path / "d.npz")]) == 2
+    assert "--speed" in capsys.readouterr().err
