@@ -32,6 +32,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -98,7 +99,8 @@ class _Body:
                                  sd[0])]
             else:
                 rows = np.column_stack([su[:-1], su[1:], sr[:-1], sr[1:], sd[:-1], sd[1:]])
-                segs = [_Segment(*row) for row in rows[(sd[:-1] > 0) | (sd[1:] > 0)].tolist()]
+                segs = [_Segment._make(row)
+                        for row in rows[(sd[:-1] > 0) | (sd[1:] > 0)].tolist()]
             self._segments[tol_px] = segs
         return self._segments[tol_px]
 
@@ -109,8 +111,7 @@ _MARKER_TOL_PX = 1.5
 """Coarser simplification for the marker field, which varies over millimetres."""
 
 
-@dataclass(frozen=True)
-class _Segment:
+class _Segment(NamedTuple):
     """A piece of the pressed body in full-resolution pixel units (``d``: depth, px)."""
 
     u0: float
@@ -409,30 +410,42 @@ class GelSightRenderer:
             return grid.copy()
         segments = body.segments(_MARKER_TOL_PX)
         g, gel = self.geometry, self.gel
-        s_arr = np.array([[s.u0, s.v0, s.u1, s.v1, s.r0, s.r1, s.d0, s.d1] for s in segments])
-        p0, p1 = s_arr[:, 0:2], s_arr[:, 2:4]
-        e = p1 - p0
-        l2 = np.maximum(np.sum(e * e, axis=1), 1e-12)
-        rel = grid[:, None, :] - p0[None, :, :]  # M x S x 2
-        t = np.clip(np.sum(rel * e[None], axis=2) / l2[None], 0.0, 1.0)
-        foot = p0[None] + t[..., None] * e[None]
-        away = grid[:, None, :] - foot
-        dist = np.linalg.norm(away, axis=2)
-        r = s_arr[None, :, 4] + t * (s_arr[None, :, 5] - s_arr[None, :, 4])
-        d = s_arr[None, :, 6] + t * (s_arr[None, :, 7] - s_arr[None, :, 6])
+        seg = np.array(segments).T  # 8 x S
+        u0, v0, r0, d0 = seg[0], seg[1], seg[4], seg[6]
+        eu, ev = seg[2] - u0, seg[3] - v0
+        l2 = np.maximum(eu * eu + ev * ev, 1e-12)
+        gu, gv = self._grid_u, self._grid_v  # M x 1
+        ru, rv = gu - u0, gv - v0  # M x S
+        t = np.clip((ru * eu + rv * ev) / l2, 0.0, 1.0)
+        au, av = ru - t * eu, rv - t * ev  # from the nearest axis point to the marker
+        dist = np.sqrt(au * au + av * av)
+        if np.array_equal(seg[4], seg[5]) and np.array_equal(seg[6], seg[7]):
+            r, d = r0, d0
+        else:
+            r, d = r0 + t * (seg[5] - r0), d0 + t * (seg[7] - d0)
         a = np.sqrt(np.maximum(2.0 * r * d - d * d, 0.0))
         gap = np.where(d > 0, np.maximum(dist - a, 0.0), np.inf)
-        k = np.argmin(gap, axis=1)
-        m = np.arange(len(grid))
-        gap_k, dist_k, a_k, d_k = gap[m, k], dist[m, k], a[m, k], d[m, k]
+        if gap.shape[1] == 1:
+            gap_k, dist_k, au_k, av_k = gap[:, 0], dist[:, 0], au[:, 0], av[:, 0]
+            a_k = np.broadcast_to(a, gap.shape)[:, 0]
+            d_k = np.broadcast_to(d, gap.shape)[:, 0]
+        else:
+            k = np.argmin(gap, axis=1)[:, None]
+
+            def pick(x: np.ndarray) -> np.ndarray:
+                return np.take_along_axis(np.broadcast_to(x, gap.shape), k, axis=1)[:, 0]
+
+            gap_k, dist_k, au_k, av_k, a_k, d_k = (pick(x) for x in (gap, dist, au, av, a, d))
         decay_px = gel.shear_decay_m / g.m_per_px
         fade = np.exp(-0.5 * (gap_k / decay_px) ** 2)
-        shear_px = np.asarray(friction_n) / gel.shear_stiffness_n_per_m / g.m_per_px
+        shear_px = np.asarray(friction_n) / (gel.shear_stiffness_n_per_m * g.m_per_px)
         # dilation: outward from the contact, growing across it, fading outside
         profile = np.where(dist_k < a_k, dist_k / np.maximum(a_k, 1e-9), fade)
-        outward = away[m, k] / np.maximum(dist_k, 1e-9)[:, None]
-        dil = (gel.dilation_gain * d_k * profile)[:, None] * outward
-        return grid + fade[:, None] * shear_px[None, :] + dil
+        push = gel.dilation_gain * d_k * profile / np.maximum(dist_k, 1e-9)
+        out = self._grid.copy()
+        out[:, 0] += fade * shear_px[0] + push * au_k
+        out[:, 1] += fade * shear_px[1] + push * av_k
+        return out
 
     def _inside(self, pos: np.ndarray) -> np.ndarray:
         g = self.geometry
@@ -518,7 +531,9 @@ class GelSightRenderer:
         su, sv = g.width_px / cols, g.height_px / rows
         self._marker_radius_px = float(np.clip(0.15 * min(su, sv), 2.5, 6.0))
         vv, uu = np.mgrid[0:rows, 0:cols]
-        return np.stack([(uu.ravel() + 0.5) * su - 0.5, (vv.ravel() + 0.5) * sv - 0.5], axis=1)
+        grid = np.stack([(uu.ravel() + 0.5) * su - 0.5, (vv.ravel() + 0.5) * sv - 0.5], axis=1)
+        self._grid_u, self._grid_v = grid[:, :1].copy(), grid[:, 1:].copy()
+        return grid
 
     def _make_noise_bank(self) -> tuple[np.ndarray, np.ndarray]:
         g = self.geometry
