@@ -73,6 +73,9 @@ _COLLECTION_TAGS = {"tag:yaml.org,2002:map", "tag:yaml.org,2002:seq"}
 
 Problem = tuple[Location, str]
 
+_CONSTANT_KEYS = itertools.count()
+"""Numbers the blackboard keys holding port constants, unique across every tree built."""
+
 
 # ----------------------------------------------------------------------------- schema
 
@@ -814,7 +817,6 @@ class _Builder:
             (lambda: context.backend.clock.now()) if context is not None else None)
         self.check_skills = context is not None
         self._namespaces: set[str] = set()
-        self._counter = itertools.count()
         # blackboard key -> (direction, type, where, behaviour, port) of every port on it
         self.wiring: dict[str, list[tuple[str, Any, Location, str, str]]] = {}
 
@@ -921,7 +923,7 @@ class _Builder:
                 self.problems.append((binding.loc or value.loc, f"port '{port_name}' of "
                                       f"'{spec.target}'{via}: {problem}"))
                 continue
-            key = f"/_constants/c{next(self._counter)}"
+            key = f"/_constants/c{next(_CONSTANT_KEYS)}"
             py_trees.blackboard.Blackboard.set(key, converted)
             remappings[port_name] = key
         node.setup_ports(port_remappings=remappings, subtree_namespace=namespace)

@@ -191,3 +191,13 @@ def test_show_ports_lists_the_wiring(capsys):
     assert "jack_pose -> /jack_pose" in out and "jack_pose <- /jack_pose" in out
     assert "travelled_m -> /follow_to_end/regular_regrasp/travelled_m" in out
     assert "inserted -> /inserted" in out
+
+
+def test_constants_of_two_trees_built_in_one_process_do_not_collide(load_tree):
+    text = """
+        cabletree: 1
+        trees:
+          t: {{behaviour: AlignPlug, ports: {{jack_pose: [{x}, 0, 0, 0, 0, 0]}}}}
+        """
+    first, second = load_tree(text.format(x=0.1)), load_tree(text.format(x=0.2))
+    assert first.get_input("jack_pose").x == 0.1 and second.get_input("jack_pose").x == 0.2
