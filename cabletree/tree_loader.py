@@ -52,6 +52,7 @@ from cabletree.errors import CabletreeError, ConfigError, Location, TreeError, d
 from cabletree.types import Pose
 
 __all__ = [
+    "MAX_TREE_DEPTH",
     "MAX_TREE_NODES",
     "MAX_YAML_NODES",
     "SCHEMA_VERSION",
@@ -65,6 +66,8 @@ MAX_YAML_NODES = 50_000
 """Most YAML nodes visited in one file, counting every alias expansion (alias bombs)."""
 MAX_TREE_NODES = 5_000
 """Most py_trees nodes one tree may expand to, subtrees included (subtree bombs)."""
+MAX_TREE_DEPTH = 100
+"""Deepest py_trees nesting one tree may expand to, subtrees included (ticking recurses)."""
 
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 _KEY_RE = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
@@ -752,10 +755,27 @@ class TreeSet:
                 sizes[name] = total
             return sizes[name]
 
+        depths: dict[str, int] = {}
+
+        def depth_of(node: NodeSpec) -> int:
+            if node.kind == "subtree":
+                return tree_depth(node.target) if node.target in self.trees else 1
+            return 1 + max((depth_of(c) for c in node.children), default=0)
+
+        def tree_depth(name: str) -> int:
+            if name not in depths:
+                depths[name] = 1  # guards against cycles (already reported)
+                root = self.trees[name].root
+                depths[name] = depth_of(root) if root is not None else 1
+            return depths[name]
+
         for name, tree in self.trees.items():
             if size(name) > MAX_TREE_NODES:
                 self._problem(tree.loc, f"tree '{name}' expands to more than {MAX_TREE_NODES} "
                               "nodes with its subtrees")
+            elif tree_depth(name) > MAX_TREE_DEPTH:
+                self._problem(tree.loc, f"tree '{name}' nests deeper than {MAX_TREE_DEPTH} "
+                              "levels with its subtrees")
 
     def _check_main(self) -> None:
         if self.main is not None and self.main not in self.trees:
@@ -1009,8 +1029,12 @@ def load_trees(path: str | os.PathLike[str]) -> TreeSet:
     trees = TreeSet(src)
     trees._load_file(src, None)
     trees._check_references()
-    trees._check_cycles()
-    trees._check_sizes()
+    try:
+        trees._check_cycles()
+        trees._check_sizes()
+    except RecursionError:  # thousands of chained subtrees: far beyond MAX_TREE_DEPTH anyway
+        trees._problem(Location(src, 1, 1), "subtree references nest too deeply "
+                       f"(the limit is {MAX_TREE_DEPTH} levels)")
     trees._check_main()
     trees._raise_if_problems()
     return trees
