@@ -89,3 +89,15 @@ def test_bench_perception_json(capsys):
 def test_bench_refuses_bad_options(capsys):
     assert main(["bench", "perception", "--conditions", "0"]) == 2
     assert "--conditions" in capsys.readouterr().err
+
+
+def test_quality_drops_for_a_light_grip(sim):
+    """A 7 mm cable barely touched (0.1 N) leaves no usable imprint; 1 N does."""
+    renderer, cal = sim
+    pipeline = TactilePipeline(cal)
+    light = pipeline.estimate(TactileFrame(
+        renderer.render(_cable(1e-3, 0.3, 3.5e-3, 0.1), frame_index=1), 0.0, 1))
+    firm = pipeline.estimate(TactileFrame(
+        renderer.render(_cable(1e-3, 0.3, 3.5e-3, 1.0), frame_index=2), 0.0, 2))
+    assert light.quality == 0.0
+    assert firm.quality == 1.0 and firm.contact_area > 2 * light.contact_area
