@@ -114,6 +114,7 @@ def measure_tactile(args: argparse.Namespace) -> dict:
     return {
         "tactile_ms_per_frame": render["median_ms"],
         "tactile_ms_per_frame_p90": render["p90_ms"],
+        "tactile_cpu_ms_per_frame": render["cpu_median_ms"],
         "real_time_factor_with_tactile": sim_time / wall,
         "tactile_frames_rendered": frames,
         "tactile_ms_per_read_frame": reading / max(frames, 1) * 1e3,

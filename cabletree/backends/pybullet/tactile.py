@@ -87,28 +87,37 @@ class _Body:
 
     def __init__(self, uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray):
         self.uv, self.r_px, self.d_px = uv, r_px, d_px
-        self._segments: dict[float, list[_Segment]] = {}
+        self._segments: dict[float | None, np.ndarray] = {}
+
+    def segment_table(self, tol_px: float | None) -> np.ndarray:
+        """Pressed segments as an ``8 x S`` table (rows u0 v0 u1 v1 r0 r1 d0 d1).
+
+        Args:
+            tol_px: simplify the polyline to within this (Douglas-Peucker) first; None takes
+                vertices about every ``_MARKER_STEP_PX`` (for the marker field, which varies
+                over millimetres: the chords' error is micrometres for curvature radii over
+                0.1 m).
+        """
+        if tol_px not in self._segments:
+            keep = (_subsample(self.uv, self.r_px, self.d_px, _MARKER_STEP_PX) if tol_px is None
+                    else _simplify(self.uv, self.r_px, self.d_px, tol_px))
+            su, sr, sd = self.uv[keep], self.r_px[keep], self.d_px[keep]
+            if len(su) == 1:
+                su, sr, sd = np.repeat(su, 2, axis=0), np.repeat(sr, 2), np.repeat(sd, 2)
+            table = np.stack([su[:-1, 0], su[:-1, 1], su[1:, 0], su[1:, 1],
+                              sr[:-1], sr[1:], sd[:-1], sd[1:]])
+            self._segments[tol_px] = table[:, (sd[:-1] > 0) | (sd[1:] > 0)]
+        return self._segments[tol_px]
 
     def segments(self, tol_px: float) -> list[_Segment]:
         """Pressed segments of the polyline simplified to within ``tol_px``."""
-        if tol_px not in self._segments:
-            keep = _simplify(self.uv, self.r_px, self.d_px, tol_px)
-            su, sr, sd = self.uv[keep], self.r_px[keep], self.d_px[keep]
-            if len(su) == 1:
-                segs = [_Segment(su[0, 0], su[0, 1], su[0, 0], su[0, 1], sr[0], sr[0], sd[0],
-                                 sd[0])]
-            else:
-                rows = np.column_stack([su[:-1], su[1:], sr[:-1], sr[1:], sd[:-1], sd[1:]])
-                segs = [_Segment._make(row)
-                        for row in rows[(sd[:-1] > 0) | (sd[1:] > 0)].tolist()]
-            self._segments[tol_px] = segs
-        return self._segments[tol_px]
+        return [_Segment._make(row) for row in self.segment_table(tol_px).T.tolist()]
 
 
 _STAMP_TOL_PX = 0.3
 """Polyline simplification for the exact height map (the image's own scale)."""
-_MARKER_TOL_PX = 1.5
-"""Coarser simplification for the marker field, which varies over millimetres."""
+_MARKER_STEP_PX = 64.0
+"""Vertex spacing of the polyline the marker field is computed from (4 mm)."""
 
 
 class _Segment(NamedTuple):
@@ -408,34 +417,30 @@ class GelSightRenderer:
         grid = self._grid
         if body is None or len(grid) == 0:
             return grid.copy()
-        segments = body.segments(_MARKER_TOL_PX)
         g, gel = self.geometry, self.gel
-        seg = np.array(segments).T  # 8 x S
-        u0, v0, r0, d0 = seg[0], seg[1], seg[4], seg[6]
-        eu, ev = seg[2] - u0, seg[3] - v0
-        l2 = np.maximum(eu * eu + ev * ev, 1e-12)
+        seg = body.segment_table(None)
+        if seg.shape[1] == 0:
+            return grid.copy()
         gu, gv = self._grid_u, self._grid_v  # M x 1
-        ru, rv = gu - u0, gv - v0  # M x S
-        t = np.clip((ru * eu + rv * ev) / l2, 0.0, 1.0)
-        au, av = ru - t * eu, rv - t * ev  # from the nearest axis point to the marker
-        dist = np.sqrt(au * au + av * av)
-        if np.array_equal(seg[4], seg[5]) and np.array_equal(seg[6], seg[7]):
-            r, d = r0, d0
-        else:
+
+        def field(seg: np.ndarray) -> tuple[np.ndarray, ...]:
+            # nearest point of each segment to each marker, and the contact half-width there
+            u0, v0, r0, d0 = seg[0], seg[1], seg[4], seg[6]
+            eu, ev = seg[2] - u0, seg[3] - v0
+            ru, rv = gu - u0, gv - v0
+            t = np.clip((ru * eu + rv * ev) / np.maximum(eu * eu + ev * ev, 1e-12), 0.0, 1.0)
+            au, av = ru - t * eu, rv - t * ev
+            dist = np.sqrt(au * au + av * av)
             r, d = r0 + t * (seg[5] - r0), d0 + t * (seg[7] - d0)
-        a = np.sqrt(np.maximum(2.0 * r * d - d * d, 0.0))
-        gap = np.where(d > 0, np.maximum(dist - a, 0.0), np.inf)
-        if gap.shape[1] == 1:
-            gap_k, dist_k, au_k, av_k = gap[:, 0], dist[:, 0], au[:, 0], av[:, 0]
-            a_k = np.broadcast_to(a, gap.shape)[:, 0]
-            d_k = np.broadcast_to(d, gap.shape)[:, 0]
-        else:
-            k = np.argmin(gap, axis=1)[:, None]
+            a = np.sqrt(np.maximum(2.0 * r * d - d * d, 0.0))
+            gap = np.where(d > 0, np.maximum(dist - a, 0.0), np.inf)
+            return gap, dist, au, av, a, d
 
-            def pick(x: np.ndarray) -> np.ndarray:
-                return np.take_along_axis(np.broadcast_to(x, gap.shape), k, axis=1)[:, 0]
-
-            gap_k, dist_k, au_k, av_k, a_k, d_k = (pick(x) for x in (gap, dist, au, av, a, d))
+        gap, dist, au, av, a, d = field(seg)
+        if seg.shape[1] > 1:  # redo the nearest segment alone, per marker
+            k = np.argmin(gap, axis=1)
+            gap, dist, au, av, a, d = field(seg[:, k, None])
+        gap_k, dist_k, au_k, av_k, a_k, d_k = (x[:, 0] for x in (gap, dist, au, av, a, d))
         decay_px = gel.shear_decay_m / g.m_per_px
         fade = np.exp(-0.5 * (gap_k / decay_px) ** 2)
         shear_px = np.asarray(friction_n) / (gel.shear_stiffness_n_per_m * g.m_per_px)
@@ -664,6 +669,19 @@ def _mix64(x: int) -> int:
     return x ^ (x >> 31)
 
 
+def _subsample(uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray, step_px: float
+               ) -> np.ndarray:
+    """Indices of vertices about ``step_px`` apart, keeping both ends and every vertex where
+    the radius or depth changes."""
+    n = len(uv)
+    if n <= 2:
+        return np.arange(n)
+    arc = np.concatenate([[0.0], np.cumsum(np.sqrt(np.sum(np.diff(uv, axis=0) ** 2, axis=1)))])
+    picks = np.searchsorted(arc, np.arange(0.0, arc[-1], step_px))
+    change = np.flatnonzero((np.diff(r_px) != 0) | (np.diff(d_px) != 0))
+    return np.unique(np.concatenate([picks, change, change + 1, [n - 1]]))
+
+
 def _simplify(uv: np.ndarray, r_px: np.ndarray, d_px: np.ndarray, tol_px: float) -> np.ndarray:
     """Indices of the vertices to keep: Douglas-Peucker per run of constant radius and depth.
 
@@ -699,7 +717,9 @@ def render_time_ms(
 
     The contacts are what a pad sees while following: a cable at y within +-4 mm and theta
     within +-45 degrees, normal force 0.3-3 N, friction up to 1 N, one in ten the plug, one in
-    ten no contact. Times are wall-clock per frame.
+    ten no contact. Times per frame: wall clock, and the calling thread's CPU time (which
+    other processes on a shared machine do not inflate; with one OpenCV thread all the work
+    runs on the calling thread).
 
     Args:
         geometry: image size and scale.
@@ -709,7 +729,7 @@ def render_time_ms(
         threads: OpenCV threads during the measurement (1 = one core); restored afterwards.
 
     Returns:
-        ``median_ms``, ``p90_ms`` and ``mean_ms`` per frame.
+        ``median_ms``, ``p90_ms``, ``mean_ms`` (wall) and ``cpu_median_ms`` per frame.
     """
     import time
 
@@ -736,16 +756,18 @@ def render_time_ms(
     cv2.setNumThreads(int(threads))
     try:
         renderer.render(contacts[0], frame_index=0)  # warm caches
-        times = np.empty(len(contacts))
+        wall = np.empty(len(contacts))
+        cpu = np.empty(len(contacts))
         for i, contact in enumerate(contacts):
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             renderer.render(contact, frame_index=i)
-            times[i] = time.perf_counter() - t0
+            wall[i], cpu[i] = time.perf_counter() - t0, time.thread_time() - c0
     finally:
         cv2.setNumThreads(previous)
-    return {"median_ms": float(np.median(times) * 1e3),
-            "p90_ms": float(np.percentile(times, 90) * 1e3),
-            "mean_ms": float(times.mean() * 1e3)}
+    return {"median_ms": float(np.median(wall) * 1e3),
+            "p90_ms": float(np.percentile(wall, 90) * 1e3),
+            "mean_ms": float(wall.mean() * 1e3),
+            "cpu_median_ms": float(np.median(cpu) * 1e3)}
 
 
 class SimTactileSensor(TactileSensor):
