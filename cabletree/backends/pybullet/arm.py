@@ -75,16 +75,17 @@ class SimArm(Arm):
         self._last_time = -math.inf
         self._last_until = -math.inf
         self._motors_stale = True
+        self._steady = True
+        self._at_rest = True
         self._apply(np.zeros(6))
 
     # --------------------------------------------------------------- per step
 
     def pre_step(self) -> None:
         """Ramp the TCP twist toward the command in force (called every physics step)."""
+        if self._steady and (self._at_rest or self.clock.now() < self._until):
+            return  # nothing changes: keep the per-step cost near zero
         goal = self._goal if self.clock.now() < self._until else np.zeros(6)
-        if np.array_equal(goal, self._twist) and not self._motors_stale \
-                and not np.any(self._twist[3:]):
-            return
         dt = self.clock.world.dt
         dv = goal - self._twist
         lin, ang = dv[:3], dv[3:]
@@ -97,6 +98,9 @@ class SimArm(Arm):
             ang = ang * (a_ang / n_ang)
         self._twist = self._twist + np.concatenate([lin, ang])
         self._apply(self._twist)
+        rotating = bool(np.any(self._twist[3:]))
+        self._steady = bool(np.array_equal(self._twist, goal)) and not rotating
+        self._at_rest = not np.any(self._twist)
 
     def _apply(self, twist: np.ndarray) -> None:
         euler = self._euler()
@@ -128,10 +132,12 @@ class SimArm(Arm):
         self._goal = np.asarray(twist, float).copy()
         self._accel = accel_m_s2
         self._until = self.clock.now() + duration_s
+        self._steady = False
 
     def _send_stop(self) -> None:
         self._goal = np.zeros(6)
         self._until = -math.inf
+        self._steady = False
 
     def _send_move(self, pose: Pose, speed_m_s: float, accel_m_s2: float) -> None:
         """Straight-line move with a trapezoidal speed profile, run on the sim clock."""
@@ -170,6 +176,7 @@ class SimArm(Arm):
             self.clock.sleep(period)
         self._twist = np.zeros(6)
         self._apply(np.zeros(6))
+        self._steady = self._at_rest = True
         self.clock.sleep(self.clock.world.dt)
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
@@ -49,7 +50,14 @@ from cabletree.cables import CableSpec, load_cable
 from cabletree.errors import BackendError
 from cabletree.types import PadContact, Pose, SensorGeometry
 
-__all__ = ["FIXED_GRIPPER_POSE", "JACK_POSE", "MOVING_TCP_START", "SIM_LIMITS", "SimBackend"]
+__all__ = [
+    "FIXED_GRIPPER_POSE",
+    "JACK_POSE",
+    "MOVING_TCP_START",
+    "SIM_LIMITS",
+    "InitialSpread",
+    "SimBackend",
+]
 
 FIXED_GRIPPER_POSE = Pose(0.0, 0.0, 0.30)
 """Calibrated (and true) pad centre of the fixed gripper."""
@@ -61,6 +69,27 @@ CABLE_TAIL_BEHIND_M = 0.02
 """How far the cable's beginning sticks out behind the fixed pad centre (-x)."""
 SETTLE_S = 0.4
 """Sim time the scene settles after placing the cable, before the clock starts at 0."""
+
+@dataclass(frozen=True)
+class InitialSpread:
+    """How widely the seeded initial configuration varies (uniform ranges, +-).
+
+    Args:
+        curvature_per_m: ``(min, max)`` magnitude of the rest curvature (sign random).
+        curvature_noise_per_m: std. dev. of the per-node curvature noise.
+        twist_rad_per_m: rate at which the curvature's plane turns along the cable, +-.
+        grip_angle_rad: cable angle in the moving gripper at the start, +-.
+        grip_offset_m: cable offset across the moving pad at the start, +-.
+        swing_rad_s: std. dev. of the dangling part's initial joint rates.
+    """
+
+    curvature_per_m: tuple[float, float] = (0.5, 3.0)
+    curvature_noise_per_m: float = 0.5
+    twist_rad_per_m: float = 6.0
+    grip_angle_rad: float = 0.06
+    grip_offset_m: float = 0.002
+    swing_rad_s: float = 0.3
+
 
 SIM_LIMITS = SafetyLimits(
     arm=ArmLimits(workspace_min=(-0.05, -0.25, 0.05), workspace_max=(0.55, 0.25, 0.60),
@@ -89,6 +118,7 @@ class SimBackend(Backend):
         rope_options: rope discretisation.
         servo_options: gripper drive model.
         randomise: draw a random initial configuration (``False``: the straight nominal one).
+        spread: ranges of the random initial configuration.
     """
 
     name = "sim"
@@ -97,9 +127,10 @@ class SimBackend(Backend):
                  limits: SafetyLimits | None = None, jack_clearance_m: float = 1e-4,
                  jack_pose_error_m: float = 0.0, tactile: bool = True,
                  tactile_options: Mapping | None = None,
-                 physics: PhysicsOptions = PhysicsOptions(),
-                 rope_options: RopeOptions = RopeOptions(),
-                 servo_options: ServoOptions = ServoOptions(), randomise: bool = True):
+                 physics: PhysicsOptions | None = None,
+                 rope_options: RopeOptions | None = None,
+                 servo_options: ServoOptions | None = None, randomise: bool = True,
+                 spread: InitialSpread | None = None):
         super().__init__(limits or SIM_LIMITS)
         self.cable = load_cable(cable) if isinstance(cable, str) else cable
         if not (math.isfinite(jack_clearance_m) and jack_clearance_m >= 0):
@@ -110,12 +141,13 @@ class SimBackend(Backend):
             pin_diameter_m=self.cable.plug.diameter_m if self.cable.plug else 0.0035,
             clearance_m=jack_clearance_m)
         self.jack_pose_error_m = jack_pose_error_m
-        self.rope_options = rope_options
-        self.servo_options = servo_options
+        self.rope_options = rope_options or RopeOptions()
+        self.servo_options = servo_options or ServoOptions()
         self.randomise = randomise
+        self.spread = spread or InitialSpread()
         self.tactile_enabled = tactile
         self.tactile_options = dict(tactile_options or {})
-        self.world = World(physics, gui=gui)
+        self.world = World(physics or PhysicsOptions(), gui=gui)
         self._clock = SimClock(self.world)
         self._sensors: dict[str, TactileSensor] | None = None
         self.seed = seed
@@ -200,7 +232,7 @@ class SimBackend(Backend):
         self._truth = GroundTruth(self)
         self._place_cable(rng)
         self._install_step_hook()
-        self.world.step(int(round(SETTLE_S / self.world.dt)))
+        self.world.step(round(SETTLE_S / self.world.dt))
         self._swing(rng)
         self._clock.reset()
         self._arm.reset()
@@ -224,18 +256,19 @@ class SimBackend(Backend):
         tcp = np.array(MOVING_TCP_START)
         theta0 = y0 = 0.0
         if self.randomise:
-            kappa = rng.uniform(1.0, 6.0) * rng.choice([-1.0, 1.0])
+            sp = self.spread
+            kappa = rng.uniform(*sp.curvature_per_m) * rng.choice([-1.0, 1.0])
             psi0 = rng.uniform(0.0, 2.0 * math.pi)
-            twist = rng.uniform(-6.0, 6.0)
+            twist = rng.uniform(-sp.twist_rad_per_m, sp.twist_rad_per_m)
             psi = psi0 + twist * s_nodes
-            k_node = kappa + rng.normal(0.0, 1.0, n_nodes)
+            k_node = kappa + rng.normal(0.0, sp.curvature_noise_per_m, n_nodes)
             rest = np.zeros(n)
             rest[0::2] = k_node * seg * np.cos(psi)
             rest[1::2] = k_node * seg * np.sin(psi)
             rope.set_rest_angles(rest)
             angles = rest.copy()
-            theta0 = rng.uniform(-0.06, 0.06)
-            y0 = rng.uniform(-0.002, 0.002)
+            theta0 = rng.uniform(-sp.grip_angle_rad, sp.grip_angle_rad)
+            y0 = rng.uniform(-sp.grip_offset_m, sp.grip_offset_m)
         # straight from the fixed gripper through the moving pads, then hanging down
         pad_end = tcp[0] + SensorGeometry().size_m[0] / 2.0
         start_x = FIXED_GRIPPER_POSE.x - CABLE_TAIL_BEHIND_M
@@ -270,7 +303,7 @@ class SimBackend(Backend):
         first = int(np.argmax(nodes[1:, 0] > tcp_x + 0.015))
         for j in (2 * first, 2 * first + 1):
             if j < rope.n_joints:
-                v = rng.normal(0.0, 0.3)
+                v = rng.normal(0.0, self.spread.swing_rad_s)
                 p.resetJointState(rope.body, j, states[j][0], states[j][1] + v,
                                   physicsClientId=c)
 

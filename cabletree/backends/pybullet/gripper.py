@@ -34,8 +34,8 @@ __all__ = [
     "FingerServo",
     "FixedGripperBody",
     "MovingGripperBody",
-    "SimGripper",
     "ServoOptions",
+    "SimGripper",
 ]
 
 PAD_THICKNESS_M = 0.003
@@ -214,6 +214,8 @@ class MovingGripperBody:
         for j in (self.UPPER, self.LOWER):
             p.resetJointState(self.body, j, width_m / 2.0, 0.0, physicsClientId=c)
         self.servo.reset(width_m / 2.0)
+        self.servo.update_orientation(
+            Rotation.from_euler("ZYX", np.asarray(euler_zyx, float)).as_quat())
 
     def tcp_state(self) -> tuple[np.ndarray, np.ndarray]:
         """TCP world position and orientation quaternion."""

@@ -57,7 +57,7 @@ class Jack:
         self.pose = pose
         self.options = options
         self.bore_radius_m = options.pin_diameter_m / 2.0 + options.clearance_m
-        shapes, halves, positions, orientations = self._boxes()
+        halves, positions, orientations = self._boxes()
         rot = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz])
         self.rotation = rot
         col = p.createCollisionShapeArray([p.GEOM_BOX] * len(halves), halfExtents=halves,
@@ -102,7 +102,7 @@ class Jack:
         halves.append([rb + o.wall_m, rb + o.wall_m, 0.001])
         positions.append([0, 0, -o.depth_m - 0.001])
         orientations.append([0, 0, 0, 1])
-        return None, halves, positions, orientations
+        return halves, positions, orientations
 
     def to_local(self, point: np.ndarray) -> np.ndarray:
         """A world point in the jack frame (origin bore top centre, z out of the bore)."""

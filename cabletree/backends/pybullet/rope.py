@@ -72,10 +72,12 @@ class Rope:
         spec: the cable.
         start: world position of the cable's beginning.
         options: numerical choices.
+        fixed_base: the first segment is fixed in the world (the fixed gripper's grip); a free
+            cable (``False``) is used by the friction tests.
     """
 
     def __init__(self, client: int, spec: CableSpec, start: np.ndarray,
-                 options: RopeOptions = RopeOptions()):
+                 options: RopeOptions = RopeOptions(), fixed_base: bool = True):
         self.client = client
         self.spec = spec
         self.options = options
@@ -90,6 +92,7 @@ class Rope:
         plug = spec.plug
         self.has_plug = plug is not None
         self.plug_length_m = (plug.housing_length_m + plug.length_m) if plug else 0.0
+        self.fixed_base = fixed_base
         self._build(np.asarray(start, float))
         self.set_rest_angles(np.zeros(self.n_joints))
 
@@ -124,7 +127,8 @@ class Rope:
             axes += [[0, 1, 0], [0, 0, 1]]
         nl = len(masses)
         self.body = p.createMultiBody(
-            baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+            baseMass=0.0 if self.fixed_base else m, baseCollisionShapeIndex=col,
+            baseVisualShapeIndex=vis,
             basePosition=start.tolist(), baseInertialFramePosition=[seg / 2.0, 0, 0],
             linkMasses=masses, linkCollisionShapeIndices=cols, linkVisualShapeIndices=viss,
             linkPositions=lpos, linkOrientations=[[0, 0, 0, 1]] * nl,

@@ -14,7 +14,7 @@ import numpy as np
 
 from cabletree.backends.base import Rate
 
-__all__ = ["FollowResult", "WORKSPACE_TRAVEL_M", "open_loop_follow"]
+__all__ = ["WORKSPACE_TRAVEL_M", "FollowResult", "open_loop_follow"]
 
 WORKSPACE_TRAVEL_M = 0.45
 """The moving gripper's workspace along the cable (the paper's)."""

@@ -138,11 +138,11 @@ class GroundTruth:
 
     def cable_state(self) -> CableState:
         """True ``[y, theta, alpha]`` (DESIGN §3, docs/frames.md)."""
-        s, pts, _ = self._axis_samples(0.001)
+        _, pts, _ = self._axis_samples(0.001)
         local = self._to_pad(pts, "moving")
         k = int(np.argmin(local[:, 0] ** 2 + 4.0 * local[:, 2] ** 2
                           + np.where(np.abs(local[:, 1]) < 0.05, 0.0, 1.0)))
-        k0, k1 = max(k - 3, 0), min(k + 3, len(s) - 1)
+        k0, k1 = max(k - 3, 0), min(k + 3, len(pts) - 1)
         tangent = local[k1] - local[k0]
         theta = math.atan2(tangent[1], tangent[0])
         theta = (theta + math.pi / 2) % math.pi - math.pi / 2  # modulo pi, like perception
@@ -162,7 +162,7 @@ class GroundTruth:
         the pad footprint plus :data:`CONTACT_MARGIN_M`, where the cable is near the gel.
         """
         normal, friction = self._pad_forces(which)
-        s, pts, radius = self._axis_samples(0.0005)
+        _, pts, radius = self._axis_samples(0.0005)
         local = self._to_pad(pts, which)
         lx, ly = self.geometry.size_m
         m = CONTACT_MARGIN_M

@@ -8,6 +8,7 @@ callback with :meth:`World.add_pre_step`; :meth:`World.step` runs them and then
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from collections.abc import Callable
@@ -103,8 +104,6 @@ class World:
     def close(self) -> None:
         """Disconnect; safe to call twice."""
         if self.client is not None and self.client >= 0:
-            try:
+            with contextlib.suppress(p.error):
                 p.disconnect(physicsClientId=self.client)
-            except p.error:
-                pass
             self.client = -1

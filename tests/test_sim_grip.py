@@ -1,0 +1,87 @@
+"""Friction grip of the simulated gripper: sliding friction and hold/fall against mu * N."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cabletree.backends.pybullet import SimBackend
+from cabletree.backends.pybullet.gripper import MovingGripperBody, ServoOptions
+from cabletree.backends.pybullet.rope import Rope
+from cabletree.backends.pybullet.world import World
+from cabletree.cables import PRESETS
+from cabletree.types import SensorGeometry
+
+G = 9.81
+
+
+def _hanging_scene(cable: str, squeeze_n: float):
+    """A free cable hanging vertically through the moving gripper only (pads vertical).
+
+    The finger force saturates at ``squeeze_n`` (target width 0, current limit = squeeze).
+    """
+    spec = PRESETS[cable]
+    world = World()
+    servo = ServoOptions()
+    tcp = np.array([0.0, 0.0, 0.6])
+    above = 0.06
+    rope = Rope(world.client, spec, tcp + np.array([0.0, 0.0, above]), fixed_base=False)
+    # cable straight down: rotate the chain's x axis onto -z
+    quat = np.array([0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4)])
+    rope.set_configuration(tcp + np.array([0.0, 0.0, above]), quat, np.zeros(rope.n_joints))
+    body = MovingGripperBody(world.client, tcp, SensorGeometry(), servo, world.dt, G)
+    body.place(tcp, np.array([0.0, math.pi / 2, 0.0]), spec.diameter_m)
+    body.servo.set_target(0.0, squeeze_n / servo.newton_per_ma)
+    world.add_pre_step(rope.apply_springs)
+    world.add_pre_step(body.servo.step)
+    weight_below = spec.linear_density_kg_per_m * (spec.length_m - above) * G
+    return world, rope, body, weight_below
+
+
+def _drop_in(world: World, rope: Rope, seconds: float) -> float:
+    """How far the cable's beginning moved down in ``seconds`` of sim time."""
+    world.step(50)  # let the squeeze build up
+    z0 = rope.link_frames()[0][0][2]
+    world.step(int(seconds / world.dt))
+    return float(z0 - rope.link_frames()[0][0][2])
+
+
+@pytest.mark.parametrize("cable", ["usb_nylon", "nylon_rope_thin"])
+def test_cable_held_by_friction_falls_below_and_holds_above_its_weight(cable):
+    spec = PRESETS[cable]
+    mu = spec.friction
+    world, rope, _, weight = _hanging_scene(cable, 1.0)
+    world.close()
+    # friction capacity of two pads: 2 * mu * N
+    for factor, falls in ((0.6, True), (1.5, False)):
+        squeeze = factor * weight / (2.0 * mu)
+        world, rope, _, _ = _hanging_scene(cable, squeeze)
+        drop = _drop_in(world, rope, 0.5)
+        world.close()
+        if falls:
+            assert drop > 0.02, f"{cable}: should slide at {factor} x weight, moved {drop:.4f} m"
+        else:
+            assert drop < 0.003, f"{cable}: should hold at {factor} x weight, slid {drop:.4f} m"
+
+
+@pytest.mark.parametrize("cable", sorted(PRESETS))
+def test_sliding_friction_matches_mu_times_normal_force(cable):
+    spec = PRESETS[cable]
+    with SimBackend(cable, seed=0, tactile=False, randomise=False) as sim:
+        truth = sim.truth
+        fx, normal = [], []
+        for tick in range(125):  # 1 s at 125 Hz, sliding at 0.025 m/s
+            sim.arm.set_tcp_velocity([0.025, 0, 0, 0, 0, 0], 0.016)
+            sim.clock.sleep(0.008)
+            if tick >= 25:  # after the arm's ramp and the contact settle
+                pc = truth.pad_contact("moving")
+                assert pc.in_contact, f"{cable}: lost the cable while sliding"
+                fx.append(pc.friction_force_n[0])
+                normal.append(pc.normal_force_n)
+        # the cable drags the pad back (-x). The median over the samples: while a capsule
+        # joint passes under the pad the contact sticks for ~0.1 s (not sliding)
+        mu_eff = float(np.median(-np.asarray(fx) / np.asarray(normal)))
+        assert abs(mu_eff - spec.friction) <= 0.1 * spec.friction, \
+            f"{cable}: sliding friction {mu_eff:.3f} vs mu {spec.friction}"
