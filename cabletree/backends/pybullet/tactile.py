@@ -253,7 +253,7 @@ class GelSightRenderer:
             mx, my = max(half_x - a - 0.5e-3, 0.0), max(half_y - a - 0.5e-3, 0.0)
             press = BallPress(float(rng.uniform(-mx, mx)), float(rng.uniform(-my, my)),
                               float(radius_m), depth)
-            out.append((self.render_ball(press, frame_index=-(1 << 20) - i - 1000 * seed),
+            out.append((self.render_ball(press, frame_index=-(1 << 40) - (seed << 20) - i),
                         press))
         return out
 
