@@ -99,6 +99,16 @@ def test_load_errors_name_the_file(tmp_path):
         Calibration.load(other)
 
 
+def test_save_error_names_the_file(calibration, tmp_path):
+    with pytest.raises(ConfigError, match="nowhere"):
+        calibration.save(tmp_path / "nowhere" / "cal.npz")
+
+
+def test_marker_tracking_needs_markers(calibration):
+    with pytest.raises(ConfigError, match="0 markers"):
+        TactilePipeline(calibration)
+
+
 def test_calibrate_refuses_bad_input():
     with pytest.raises(ConfigError, match="at least one"):
         calibrate([], REF, GEOM)
@@ -135,5 +145,5 @@ def test_pipeline_without_contact(calibration):
 
 def test_pipeline_refuses_a_frame_of_another_size(calibration):
     pipeline = TactilePipeline(calibration, markers=None)
-    with pytest.raises(ValueError, match="240x320x3"):
+    with pytest.raises(ConfigError, match="240x320x3"):
         pipeline.estimate(TactileFrame(np.zeros((120, 160, 3), np.uint8), 0.0, 0, "moving"))

@@ -113,12 +113,20 @@ class Calibration:
         return np.take(self._gx, idx), np.take(self._gy, idx)
 
     def save(self, path: str | Path) -> None:
-        """Write the calibration to a ``.npz`` file."""
+        """Write the calibration to a ``.npz`` file.
+
+        Raises:
+            ConfigError: the file cannot be written.
+        """
         g = self.geometry
-        np.savez_compressed(
-            Path(path), format=np.array(_FORMAT), reference=self.reference, table=self.table,
-            bins=self.bins, log_range=self.log_range, scale=self.scale,
-            geometry=np.array([g.height_px, g.width_px, g.mm_per_px], dtype=float))
+        try:
+            np.savez_compressed(
+                Path(path), format=np.array(_FORMAT), reference=self.reference,
+                table=self.table, bins=self.bins, log_range=self.log_range, scale=self.scale,
+                geometry=np.array([g.height_px, g.width_px, g.mm_per_px], dtype=float))
+        except OSError as exc:
+            raise ConfigError(f"cannot write tactile calibration: {exc.strerror or exc}",
+                              str(path)) from None
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:

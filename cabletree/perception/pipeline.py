@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from cabletree.errors import ConfigError
 from cabletree.perception.calibration import Calibration, downsample
 from cabletree.perception.contact import (
     ContactParams,
@@ -100,7 +101,12 @@ class TactilePipeline:
                                                    calibration.reference_small)
         self._tracker: MarkerTracker | None = None
         if self.track_markers:
-            self._tracker = MarkerTracker(self._centroids(ref_dots), self.marker_params)
+            ref_pts = self._centroids(ref_dots)
+            if len(ref_pts) < 3:
+                raise ConfigError(f"the calibration's reference frame shows {len(ref_pts)} "
+                                  f"markers; track markers only on a sensor with a marker grid "
+                                  f"(markers=None otherwise)")
+            self._tracker = MarkerTracker(ref_pts, self.marker_params)
 
     def _dots(self, image: np.ndarray, small: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Marker mask at the marker scale, and the marker pixels at the depth scale."""
@@ -180,8 +186,8 @@ class TactilePipeline:
         image = frame.image
         g = self.calibration.geometry
         if image.shape != (g.height_px, g.width_px, 3):
-            raise ValueError(f"frame from sensor '{frame.sensor}' is {image.shape}, the "
-                             f"calibration is for {g.height_px}x{g.width_px}x3")
+            raise ConfigError(f"frame from sensor '{frame.sensor}' is {image.shape}, the "
+                              f"calibration is for {g.height_px}x{g.width_px}x3")
         small = downsample(image, self.calibration.scale)
         dots, marker_px = self._dots(image, small)
         depth = self._depth(small, marker_px)
