@@ -5,7 +5,7 @@ simulated sensor's ball presses, exactly as a user calibrates a real sensor, the
 contacts it builds itself (benchmarks may use the truth):
 
 - accuracy: for every cable preset, straight and gently curved cables at random offsets
-  ``|y|`` up to the pad edge (the cable's body still on the pad at x = 0) and angles up to
+  ``|y|`` up to the pad edge (the imprint's rim reaching the edge at x = 0) and angles up to
   45 degrees, normal loads over the grip range and friction forces over the sliding range
   (up to mu * N). Each condition is a short stream in which the friction builds up from zero
   (as when the gripper starts to pull), so the marker tracker follows the motion; its last frame
@@ -137,10 +137,14 @@ def _accuracy(renderer, pipeline: TactilePipeline, args: argparse.Namespace,
         for k in range(args.conditions):
             rng = np.random.default_rng([args.seed, 0xBE, p_i, k])
             theta = float(rng.uniform(-MAX_THETA_RAD, MAX_THETA_RAD))
-            y0 = float(rng.uniform(-1.0, 1.0)) * (half_y - r)
+            edge = float(rng.uniform(-1.0, 1.0))
             kappa = float(rng.uniform(-MAX_CURVATURE_PER_M, MAX_CURVATURE_PER_M)) \
                 if k % 2 else 0.0
             normal = float(rng.uniform(*GRIP_RANGE_N))
+            # up to the pad edge: the imprint's rim (at this load) touches the edge at x = 0
+            d = renderer.contact_depth_m(PadContact(s[:, None] * [1.0, 0.0], np.full(len(s), r),
+                                                    normal, (0.0, 0.0), True))[0]
+            y0 = edge * (half_y - math.sqrt(max(2 * r * d - d * d, 0.0)))
             f_mag = float(rng.uniform(0.0, cable.friction * normal))
             f_dir = float(rng.uniform(-math.pi / 6, math.pi / 6)) + (math.pi if k % 4 >= 2
                                                                     else 0.0)
