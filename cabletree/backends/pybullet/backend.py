@@ -215,7 +215,8 @@ class SimBackend(Backend):
         self.world._pre_step.clear()
         geometry = SensorGeometry()
         start = FIXED_GRIPPER_POSE.position - [CABLE_TAIL_BEHIND_M, 0, 0]
-        self.rope = Rope(c, self.cable, start, self.rope_options)
+        self.rope = Rope(c, self.cable, start, self.rope_options,
+                         time_step_s=self.world.dt)
         self.moving_body = MovingGripperBody(c, np.array(MOVING_TCP_START), geometry,
                                              self.servo_options, self.world.dt,
                                              self.world.options.gravity_m_s2)

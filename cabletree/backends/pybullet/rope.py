@@ -74,10 +74,13 @@ class Rope:
         options: numerical choices.
         fixed_base: the first segment is fixed in the world (the fixed gripper's grip); a free
             cable (``False``) is used by the friction tests.
+        time_step_s: the physics step (stiff cables get more rotational inertia, see
+            :attr:`inertia_scale`).
     """
 
     def __init__(self, client: int, spec: CableSpec, start: np.ndarray,
-                 options: RopeOptions = RopeOptions(), fixed_base: bool = True):
+                 options: RopeOptions = RopeOptions(), fixed_base: bool = True,
+                 time_step_s: float = 1e-3):
         self.client = client
         self.spec = spec
         self.options = options
@@ -89,6 +92,10 @@ class Rope:
         self.segment_mass_kg = spec.linear_density_kg_per_m * seg
         self.stiffness = spec.bending_stiffness_nm2 / seg
         self.damping = options.damping_ratio * self.stiffness
+        # Explicit springs go unstable (a period-2 zigzag, measured) once k dt^2 / (m seg^2)
+        # exceeds ~0.1 at inertia x30; keep that ratio's bound with a larger scale if needed.
+        ratio = self.stiffness * time_step_s ** 2 / (self.segment_mass_kg * seg * seg)
+        self.inertia_scale = max(options.inertia_scale, 400.0 * ratio)
         plug = spec.plug
         self.has_plug = plug is not None
         self.plug_length_m = (plug.housing_length_m + plug.length_m) if plug else 0.0
@@ -142,8 +149,8 @@ class Rope:
         self.plug_link = nl - 1 if self.has_plug else None
         p.setJointMotorControlArray(self.body, self.joints, p.VELOCITY_CONTROL,
                                     forces=[0.0] * nl, physicsClientId=c)
-        i_axial = m * r * r / 2.0 * self.options.inertia_scale
-        i_trans = m * (seg * seg / 12.0 + r * r / 4.0) * self.options.inertia_scale
+        i_axial = m * r * r / 2.0 * self.inertia_scale
+        i_trans = m * (seg * seg / 12.0 + r * r / 4.0) * self.inertia_scale
         mu = self.spec.friction
         dyn = {"lateralFriction": mu, "linearDamping": 0.0, "angularDamping": 0.0,
                "jointDamping": self.options.joint_damping, "physicsClientId": c}
@@ -155,9 +162,9 @@ class Rope:
                 mp = self._plug_mass()
                 lp = self.plug_length_m
                 rp = self.spec.plug.housing_diameter_m / 2.0
-                it = mp * (lp * lp / 12.0 + rp * rp / 4.0) * self.options.inertia_scale
+                it = mp * (lp * lp / 12.0 + rp * rp / 4.0) * self.inertia_scale
                 p.changeDynamics(self.body, j, localInertiaDiagonal=[
-                    mp * rp * rp / 2.0 * self.options.inertia_scale, it, it], **dyn)
+                    mp * rp * rp / 2.0 * self.inertia_scale, it, it], **dyn)
             else:
                 p.changeDynamics(self.body, j, localInertiaDiagonal=[i_axial, i_trans, i_trans],
                                  **dyn)
