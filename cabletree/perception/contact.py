@@ -29,8 +29,10 @@ class ContactParams:
             noise and are dropped.
         min_pixels: fewer contact pixels than this is no contact (noise specks).
         quality_area_m2: contact area from which the imprint is good (S = 1). A cable held
-            across the pad leaves at least ~1 mm x 15-20 mm; below ~0.1-0.2 N it breaks into
-            fragments of 2-16 mm^2 (measured on the simulated sensor) whose pose is unreliable.
+            across the pad leaves 20-60 mm^2; below ~0.1-0.2 N the imprint breaks into
+            fragments of 2-16 mm^2 (measured on the simulated sensor). 5 mm^2 still gives a
+            pose within ~0.1 mm and 1 deg, e.g. a cable that leaves the pad plane after a few
+            millimetres; smaller regions are specks.
         width_bin_m: length of the slices along the axis in which the width is measured.
         centre_window_m: the width is the median over the slices within this distance (along
             the axis) of the axis point nearest the pad centre.
@@ -40,7 +42,7 @@ class ContactParams:
     depth_fraction: float = 0.2
     keep_fraction: float = 0.2
     min_pixels: int = 30
-    quality_area_m2: float = 15e-6
+    quality_area_m2: float = 5e-6
     width_bin_m: float = 0.5e-3
     centre_window_m: float = 2e-3
 
