@@ -18,8 +18,9 @@ servoL tracks a target pose, moveL moves in a straight line at the given speed a
 period the program is stopped and the arm halts.
 
 Fault switches come over a small JSON-lines control socket (its port is printed on stdout as
-``READY <port>``): ``protective_stop``, ``emergency_stop``, ``clear``, ``freeze`` (keep the
-sockets open but stop time and data), ``drop`` (close every client connection, keep listening),
+``READY <port>``): ``protective_stop``, ``emergency_stop``, ``clear``, ``freeze`` (the controller
+hangs: data keeps streaming but its timestamp and state stop, commands are ignored), ``drop``
+(a pulled cable: every connection closed, new ones refused for ``hold_s``),
 ``die`` (exit at once), ``state`` (JSON snapshot incl. a log of motion commands).
 
 Run as ``python rtde_emulator.py --host 127.0.0.X``. It listens on loopback only, and exits by
@@ -57,6 +58,9 @@ CMD_SERVOL, CMD_PROTECTIVE_STOP, CMD_STOPL, CMD_SET_WATCHDOG = 24, 31, 33, 35
 CMD_WATCHDOG, CMD_STOP_SCRIPT = 99, 255
 REALTIME_CMDS = {6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71, 99}
 READY, DONE = 1, 2
+WATCHDOG_SLACK_S = 0.15
+"""Extra time the emulated watchdog allows: this Python process may be descheduled on a busy
+machine, which a real controller is not."""
 
 # Safety status bits and modes as the UR controller reports them.
 BIT_NORMAL, BIT_PROTECTIVE, BIT_EMERGENCY = 0, 2, 7
@@ -146,6 +150,8 @@ class Robot:
         self.servo_target = list(pose)
         self.move_target = list(pose)
         self.move_speed = 0.1
+        self.move_async = False
+        self.async_op_id = self.async_count = 0
         self.program_running = False
         self.executing = False
         self.inputs: dict[str, float | int] = {}
@@ -213,6 +219,8 @@ class Robot:
             if self.program_running:
                 self.events.append(f"program stopped: {why}")
             self.program_running = False
+            if self.mode == "move" and self.move_async:
+                self._async_progress(running=False)
             self.mode = "brake"
             self.accel = max(self.accel, 2.0)
             self.outputs["output_int_register_0"] = 0
@@ -257,10 +265,15 @@ class Robot:
         elif cmd == CMD_MOVEL:
             target = [self.d(i) for i in range(6)]
             self.log.append({"cmd": "moveL", "pose": target, "v": self.d(6), "a": self.d(7),
+                             "async": int(self.inputs.get("input_int_register_1", 0)),
                              "protective": self.protective})
             if safe:
                 self.mode, self.move_target = "move", target
                 self.move_speed = max(self.d(6), 1e-4)
+                self.move_async = bool(self.inputs.get("input_int_register_1", 0))
+                if self.move_async:
+                    self._async_progress(running=True)
+                    self.outputs["output_int_register_0"] = DONE
         elif cmd in (CMD_SPEED_STOP, CMD_SERVO_STOP, CMD_STOPL):
             self.log.append({"cmd": {15: "speedStop", 16: "servoStop", 33: "stopL"}[cmd]})
             self.mode, self.accel = "brake", max(self.d(0), 0.5)
@@ -282,10 +295,21 @@ class Robot:
             self.log.append({"cmd": f"other:{cmd}"})
             self.outputs["output_int_register_0"] = DONE
 
+    def _async_progress(self, running: bool) -> None:
+        # ur_rtde's progress register: op id in bits 24-30, write count in 16-23, bit 15 =
+        # an async operation is running, bits 0-14 = its progress.
+        if running:
+            self.async_op_id = (self.async_op_id + 1) % 128
+        self.async_count = (self.async_count + 1) % 128
+        value = (self.async_op_id << 24) | (self.async_count << 16) | (0x8000 if running else 0)
+        self.outputs["output_int_register_2"] = value
+
     def trigger_protective_stop(self) -> None:
         with self.lock:
             self.protective = True
             self.twist = [0.0] * 6
+            if self.mode == "move" and self.move_async:
+                self._async_progress(running=False)
             self.mode = "idle"
             self.events.append("protective stop")
 
@@ -297,7 +321,8 @@ class Robot:
                 return
             self.sim_time += dt
             if (self.program_running and self.watchdog_period_s > 0
-                    and time.monotonic() - self.last_input_time > self.watchdog_period_s):
+                    and time.monotonic() - self.last_input_time
+                    > self.watchdog_period_s + WATCHDOG_SLACK_S):
                 self.stop_program("watchdog")
             if self.protective or self.emergency:
                 self.twist = [0.0] * 6
@@ -317,7 +342,9 @@ class Robot:
                 step = self.move_speed * dt
                 if dist <= step:
                     self.pose, self.twist, self.mode = list(self.move_target), [0.0] * 6, "idle"
-                    if self.executing:
+                    if self.move_async:
+                        self._async_progress(running=False)
+                    elif self.executing:
                         self.outputs["output_int_register_0"] = DONE
                     return
                 self.twist = [e / dist * self.move_speed for e in err]
@@ -376,7 +403,7 @@ class Emulator:
         s.settimeout(0.2)
         return s
 
-    def serve(self, listener: socket.socket, handler) -> None:
+    def serve(self, listener: socket.socket, handler, track: bool = True) -> None:
         while not self.stop.is_set():
             try:
                 conn, _ = listener.accept()
@@ -385,8 +412,9 @@ class Emulator:
             except OSError:
                 return
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            with self.clients_lock:
-                self.clients.append(conn)
+            if track:  # UR-port clients are dropped by a pulled cable; the control port is not
+                with self.clients_lock:
+                    self.clients.append(conn)
             threading.Thread(target=self._guard, args=(handler, conn), daemon=True).start()
 
     def _guard(self, handler, conn: socket.socket) -> None:
@@ -498,16 +526,14 @@ class Emulator:
             while streaming.is_set() and not self.stop.is_set():
                 nxt += period
                 with self.robot.lock:
-                    frozen = self.robot.frozen
                     vals: list = []
                     for name, _ in outputs:
                         v = self.robot.value(name)
                         vals.extend(v if isinstance(v, tuple) else (v,))
-                if not frozen:
-                    try:
-                        send(DATA_PACKAGE, struct.pack(fmt, 1, *vals))
-                    except OSError:
-                        return
+                try:
+                    send(DATA_PACKAGE, struct.pack(fmt, 1, *vals))
+                except OSError:
+                    return
                 time.sleep(max(0.0, nxt - time.monotonic()))
 
         while not self.stop.is_set():
@@ -585,7 +611,7 @@ class Emulator:
                 with r.lock:
                     r.frozen = True
             elif op == "drop":
-                self.drop_clients()
+                self.pull_cable(float(req.get("hold_s", 2.0)))
             elif op == "set_pose":
                 with r.lock:
                     r.pose = list(req["pose"])
@@ -598,14 +624,28 @@ class Emulator:
             f.write((json.dumps(answer) + "\n").encode())
             f.flush()
 
-    def run(self) -> None:
-        listeners = [(self.listen(DASHBOARD_PORT), self.dashboard),
-                     (self.listen(SCRIPT_PORT), self.script),
-                     (self.listen(RTDE_PORT), self.rtde)]
-        ctl = self.listen(0)
-        listeners.append((ctl, self.control))
-        for s, h in listeners:
+    def open_ur_ports(self) -> None:
+        """Listen on the three UR ports."""
+        self.ur_listeners = [self.listen(DASHBOARD_PORT), self.listen(SCRIPT_PORT),
+                             self.listen(RTDE_PORT)]
+        for s, h in zip(self.ur_listeners, (self.dashboard, self.script, self.rtde),
+                        strict=True):
             threading.Thread(target=self.serve, args=(s, h), daemon=True).start()
+
+    def pull_cable(self, hold_s: float) -> None:
+        """Like a network cable pulled for ``hold_s``: connections die, new ones are refused."""
+        for s in self.ur_listeners:
+            s.close()
+        self.drop_clients()
+        self.robot.events.append(f"cable pulled for {hold_s:g} s")
+        timer = threading.Timer(hold_s, self.open_ur_ports)
+        timer.daemon = True
+        timer.start()
+
+    def run(self) -> None:
+        self.open_ur_ports()
+        ctl = self.listen(0)
+        threading.Thread(target=self.serve, args=(ctl, self.control, False), daemon=True).start()
         print(f"READY {ctl.getsockname()[1]}", flush=True)
         dt = 0.002
         nxt = time.monotonic()

@@ -115,8 +115,10 @@ class URArm(Arm):
         self.host = host
         self.stale_data_s = stale_data_s
         self.fault: str | None = None
+        self._link_ok = True  # False once the link is lost or stale: then send nothing more
         self._closed = False
         self._servoing = False
+        self._moving = False
         self._last_stamp = -math.inf
         self._last_stamp_wall = time.monotonic()
         self._control = self._receive = None
@@ -142,6 +144,7 @@ class URArm(Arm):
                                     f"mode, stopped, or not powered?)")
             time.sleep(0.01)
         self._last_stamp_wall = time.monotonic()
+        self.period_s = 1.0 / (frequency_hz or 125.0)
         if watchdog_min_hz > 0 and not self._control.setWatchdog(float(watchdog_min_hz)):
             self._disconnect()
             raise HardwareError(f"UR robot at {host}: setting the watchdog failed")
@@ -153,6 +156,16 @@ class URArm(Arm):
     def _raise_fault(self, error: Exception) -> None:
         self.fault = str(error)
         raise error
+
+    def _guard(self, what: str, call: Callable[[], object]) -> object:
+        """Run a ur_rtde call; its RuntimeError (a lost link it failed to re-establish) becomes
+        a HardwareError naming the host, and the link is not used again."""
+        try:
+            return call()
+        except RuntimeError as exc:
+            self._link_ok = False
+            self._raise_fault(HardwareError(f"UR robot at {self.host}: {what} failed: {exc}"))
+        return None
 
     def check(self) -> None:
         """The per-cycle checks; kicks the watchdog when all pass.
@@ -167,7 +180,10 @@ class URArm(Arm):
             raise SafetyError(f"UR robot at {self.host}: refusing to move after a fault: "
                               f"{self.fault}")
         c, r = self._control, self._receive
-        if not (c.isConnected() and r.isConnected()):
+        # The receive interface first: it does not reconnect by itself, so it reports a lost
+        # link reliably, while the control interface may be reconnecting in its own thread.
+        if not (r.isConnected() and c.isConnected()):
+            self._link_ok = False
             self._raise_fault(HardwareError(f"UR robot at {self.host}: lost the RTDE "
                                             f"connection"))
         stamp = r.getTimestamp()
@@ -175,6 +191,7 @@ class URArm(Arm):
         if stamp > self._last_stamp:
             self._last_stamp, self._last_stamp_wall = stamp, wall
         elif wall - self._last_stamp_wall > self.stale_data_s:
+            self._link_ok = False
             self._raise_fault(HardwareError(
                 f"UR robot at {self.host}: no fresh data for {wall - self._last_stamp_wall:.3f} "
                 f"s (controller timestamp stuck at {stamp:.3f} s)"))
@@ -193,7 +210,7 @@ class URArm(Arm):
                 f"UR robot at {self.host}: the control script stopped (watchdog expired, or "
                 f"stopped from the pendant)"))
         if self.watchdog_min_hz > 0:
-            c.kickWatchdog()
+            self._guard("kicking the watchdog", c.kickWatchdog)
 
     # ------------------------------------------------------------------ hooks
 
@@ -209,7 +226,8 @@ class URArm(Arm):
         self.check()
         # The UR keeps a speedL going until the next command; the time argument bounds how long
         # the controller's speedl call lasts, and the watchdog is the backstop if we stall.
-        self._control.speedL([float(v) for v in twist], float(accel_m_s2), float(duration_s))
+        self._guard("speedL", lambda: self._control.speedL(
+            [float(v) for v in twist], float(accel_m_s2), float(duration_s)))
         self._servoing = False
 
     def servo_to(self, pose: Pose, duration_s: float, lookahead_s: float = 0.1,
@@ -230,28 +248,81 @@ class URArm(Arm):
             raise SafetyError(f"refused a servoL target {np.round(target, 4).tolist()} outside "
                               f"the workspace box")
         self.check()
-        self._control.servoL([float(v) for v in target], 0.0, 0.0, float(duration_s),
-                             float(lookahead_s), float(gain))
+        self._guard("servoL", lambda: self._control.servoL(
+            [float(v) for v in target], 0.0, 0.0, float(duration_s), float(lookahead_s),
+            float(gain)))
         self._servoing = True
 
     def _send_move(self, pose: Pose, speed_m_s: float, accel_m_s2: float) -> None:
+        # moveL runs asynchronously while this loop keeps checking the robot every cycle and
+        # kicking the watchdog: a blocking moveL would starve the watchdog (the controller
+        # stops the program) and would notice a protective stop only at the end.
         self.check()
-        ok = self._control.moveL([float(v) for v in pose.to_array()], float(speed_m_s),
-                                 float(accel_m_s2), False)
-        self._servoing = False
-        if not ok:
-            self.check()  # a protective stop during the move raises the clearer error
+        target = pose.to_array()
+        c = self._control
+        self._moving = True
+        if not self._guard("moveL", lambda: c.moveL([float(v) for v in target],
+                                                    float(speed_m_s), float(accel_m_s2), True)):
+            self._moving = False
+            self.check()
             raise HardwareError(f"UR robot at {self.host}: moveL to "
-                                f"{np.round(pose.to_array()[:3], 4).tolist()} did not complete")
+                                f"{np.round(target[:3], 4).tolist()} was refused")
+        start = self._receive.getActualTCPPose()
+        dist = float(np.linalg.norm(target[:3] - np.asarray(start[:3])))
+        budget = 2.0 * (dist / speed_m_s + speed_m_s / accel_m_s2) + 5.0
+        t0 = time.monotonic()
+        try:
+            while True:
+                time.sleep(self.period_s)
+                self.check()
+                running = self._guard("reading the moveL progress", lambda: c.
+                                      getAsyncOperationProgressEx().isAsyncOperationRunning())
+                elapsed = time.monotonic() - t0
+                if not running and elapsed > 2 * self.period_s:
+                    break
+                if elapsed > budget:
+                    c.stopL(self.limits.max_linear_accel_m_s2 * 4)
+                    raise HardwareError(f"UR robot at {self.host}: moveL did not finish within "
+                                        f"{budget:.1f} s")
+        finally:
+            self._moving = False
+        reached = np.asarray(self._receive.getActualTCPPose())
+        if float(np.linalg.norm(reached[:3] - target[:3])) > 1e-3:
+            raise HardwareError(f"UR robot at {self.host}: moveL stopped at "
+                                f"{np.round(reached[:3], 4).tolist()}, short of "
+                                f"{np.round(target[:3], 4).tolist()}")
 
     def _send_stop(self) -> None:
-        # Stopping is always allowed, also after a fault; a dead link is not an error here.
-        if self._closed or self._control is None or not self._control.isConnected():
+        # Stopping is always allowed, also after a safety stop; on a dead or hung link nothing
+        # is sent (ur_rtde would wait for an answer that cannot come, holding the GIL).
+        if (self._closed or self._control is None or not self._link_ok
+                or not self._control.isConnected() or not self._data_fresh()):
             return
-        if self._servoing:
-            self._control.servoStop(self.limits.max_linear_accel_m_s2 * 4)
-        self._control.speedStop(self.limits.max_linear_accel_m_s2 * 4)
+        decel = self.limits.max_linear_accel_m_s2 * 4
+        try:
+            if self._moving:
+                self._control.stopL(decel)
+            if self._servoing:
+                self._control.servoStop(decel)
+            self._control.speedStop(decel)
+        except RuntimeError:
+            self._link_ok = False  # the link died meanwhile: the controller stops by itself
         self._servoing = False
+
+    def _data_fresh(self) -> bool:
+        """Wait (at most ``stale_data_s``) for a new controller timestamp: a hung controller
+        would never answer the stop commands ur_rtde waits on."""
+        r = self._receive
+        if r is None or not r.isConnected():
+            return False
+        first = r.getTimestamp()
+        deadline = time.monotonic() + self.stale_data_s
+        while time.monotonic() < deadline:
+            if r.getTimestamp() != first:
+                return True
+            time.sleep(0.001)
+        self._link_ok = False
+        return False
 
     def _disconnect(self) -> None:
         for iface in (self._control, self._receive):
@@ -263,9 +334,14 @@ class URArm(Arm):
         if self._closed:
             return
         try:
-            if self._control is not None and self._control.isConnected():
+            if self._control is not None and self._link_ok and self._control.isConnected():
                 self._send_stop()
-                self._control.stopScript()
+                if self._link_ok:
+                    with contextlib.suppress(RuntimeError):
+                        self._control.stopScript()
         finally:
             self._closed = True
             self._disconnect()
+            # Destroy the bindings now, not at interpreter exit (their destructors disconnect
+            # again and must not run while the runtime is being torn down).
+            self._control = self._receive = None

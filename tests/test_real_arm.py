@@ -1,0 +1,290 @@
+"""URArm through the real ur_rtde client against the RTDE controller emulator (tests/peers).
+
+The emulator runs in its own process (the ur_rtde bindings hold the GIL while they block) on a
+loopback address of its own, on the standard UR ports; tests skip if those are taken.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from cabletree.backends.base import ArmLimits
+from cabletree.backends.real.arm import URArm
+from cabletree.errors import HardwareError, SafetyError
+from cabletree.types import Pose
+
+pytest.importorskip("rtde_control")
+from peers.rtde_emulator import DASHBOARD_PORT, RTDE_PORT, SCRIPT_PORT, EmulatorProcess
+
+HOST = "127.0.0.41"
+START_POSE = [0.3, 0.0, 0.4, 0.0, np.pi, 0.0]
+PERIOD_S = 0.008  # 125 Hz, the CB3 controller rate
+
+
+def ports_free(host: str) -> bool:
+    """Whether the three UR ports can be bound on ``host``."""
+    socks = []
+    try:
+        for port in (DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT):
+            s = socket.socket()
+            socks.append(s)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
+
+
+def start_emulator(host: str) -> EmulatorProcess:
+    if not ports_free(host):
+        pytest.skip(f"UR ports 29999/30003/30004 on {host} are in use")
+    verbose = os.environ.get("CABLETREE_EMU_VERBOSE") == "1"  # protocol log on stderr
+    return EmulatorProcess(host, lifetime_s=90.0, verbose=verbose)
+
+
+def wait_for_ports(host: str, timeout_s: float = 5.0) -> None:
+    """Wait until the emulator accepts connections on the RTDE port again."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            socket.create_connection((host, RTDE_PORT), timeout=0.2).close()
+            return
+        except OSError:
+            time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def emulator():
+    emu = start_emulator(HOST)
+    yield emu
+    emu.kill()
+
+
+@pytest.fixture
+def arm(emulator):
+    emulator.request("clear")
+    emulator.request("set_pose", pose=START_POSE)
+    a = URArm(HOST, 125.0, connect_timeout_s=5.0, watchdog_min_hz=10.0)
+    yield a
+    a.close()
+
+
+def log_of(emulator, cmd: str) -> list[dict]:
+    return [e for e in emulator.state()["log"] if e["cmd"] == cmd]
+
+
+def test_connects_and_reads_the_emulated_pose(arm, emulator):
+    pose = arm.tcp_pose()
+    assert np.allclose(pose.to_array(), START_POSE)
+    assert emulator.state()["program_running"]
+    wd = log_of(emulator, "setWatchdog")
+    assert wd and wd[-1]["min_frequency"] == pytest.approx(10.0)
+
+
+def test_speedl_moves_the_tcp_and_limits_apply(arm, emulator):
+    before = arm.tcp_pose().position
+    t_end = time.monotonic() + 0.4
+    sent = []
+    while time.monotonic() < t_end:
+        sent.append(arm.set_tcp_velocity([1.0, 0, 0, 0, 0, 0], 0.05))  # far above the limit
+        time.sleep(PERIOD_S)
+    arm.stop()
+    after = arm.tcp_pose().position
+    speeds = [e["xd"][0] for e in log_of(emulator, "speedL")]
+    assert max(speeds) <= arm.limits.max_linear_speed_m_s + 1e-9
+    # the acceleration limit shapes the ramp: the first command is far below the request
+    assert speeds[0] < 0.1
+    assert np.all(np.diff(speeds[:20]) >= -1e-12)
+    assert after[0] - before[0] > 0.01
+    assert abs(after[1] - before[1]) < 1e-9
+    assert log_of(emulator, "speedStop")
+
+
+def test_servol_tracks_a_target_and_refuses_outside_the_box(arm, emulator):
+    target = Pose(0.32, 0.02, 0.4, 0.0, np.pi, 0.0)
+    for _ in range(60):
+        arm.servo_to(target, PERIOD_S)
+        time.sleep(PERIOD_S)
+    assert np.allclose(arm.tcp_pose().position, target.position, atol=2e-3)
+    n = len(log_of(emulator, "servoL"))
+    with pytest.raises(SafetyError, match="outside the workspace"):
+        arm.servo_to(Pose(2.0, 0.0, 0.4), PERIOD_S)
+    assert len(log_of(emulator, "servoL")) == n
+    arm.stop()
+    assert log_of(emulator, "servoStop")
+
+
+def test_movel_blocks_until_there_and_refuses_outside_the_box(arm, emulator):
+    target = Pose(0.35, -0.03, 0.38, 0.0, np.pi, 0.0)
+    t0 = time.monotonic()
+    arm.move_to(target, speed_m_s=0.2, accel_m_s2=1.0)
+    took = time.monotonic() - t0
+    assert np.allclose(arm.tcp_pose().to_array(), target.to_array(), atol=1e-6)
+    dist = float(np.linalg.norm(target.position - np.array(START_POSE[:3])))
+    assert took >= 0.8 * dist / 0.2  # blocking: it took the travel time
+    moves = log_of(emulator, "moveL")
+    assert moves[-1]["v"] == pytest.approx(0.2)
+    with pytest.raises(SafetyError, match="outside the workspace"):
+        arm.move_to(Pose(0.3, 0.0, -1.0))
+    assert len(log_of(emulator, "moveL")) == len(moves)
+
+
+def test_stop_brings_the_arm_to_rest(arm, emulator):
+    for _ in range(40):
+        arm.set_tcp_velocity([0.0, 0.05, 0, 0, 0, 0], 0.05)
+        time.sleep(PERIOD_S)
+    assert emulator.state()["twist"][1] > 0.01
+    arm.stop()
+    time.sleep(0.1)
+    assert np.allclose(emulator.state()["twist"], 0.0)
+
+
+def test_watchdog_stops_the_arm_when_commands_stall(arm, emulator):
+    for _ in range(20):
+        arm.set_tcp_velocity([0.02, 0, 0, 0, 0, 0], 0.05)
+        time.sleep(PERIOD_S)
+    time.sleep(0.6)  # no command, no kick for 6 watchdog periods (10 Hz)
+    state = emulator.state()
+    assert not state["program_running"]
+    assert any("watchdog" in e for e in state["events"])
+    time.sleep(0.3)
+    assert np.allclose(emulator.state()["twist"], 0.0)
+    n = len(log_of(emulator, "speedL"))
+    with pytest.raises(HardwareError, match=f"{HOST}.*control script stopped"):
+        arm.set_tcp_velocity([0.02, 0, 0, 0, 0, 0], 0.05)
+    assert len(log_of(emulator, "speedL")) == n
+
+
+def test_protective_stop_raises_within_a_cycle_and_no_motion_follows(arm, emulator):
+    raised_at = None
+    trigger = 30
+    with pytest.raises(SafetyError, match=f"{HOST} is protective-stopped") as info:
+        for i in range(200):
+            if i == trigger:
+                emulator.request("protective_stop")
+            raised_at = i
+            arm.set_tcp_velocity([0.03, 0, 0, 0, 0, 0], 0.05)
+            time.sleep(PERIOD_S)
+    assert info.value is not None
+    # the fault shows in the robot's data one stream period later: the next cycle raises
+    assert raised_at - trigger <= 2
+    during = [e for e in log_of(emulator, "speedL") if e["protective"]]
+    assert len(during) <= 2
+    n = len(log_of(emulator, "speedL"))
+    for _ in range(5):
+        with pytest.raises(SafetyError, match="refusing to move after a fault"):
+            arm.set_tcp_velocity([0.03, 0, 0, 0, 0, 0], 0.05)
+        with pytest.raises(SafetyError):
+            arm.move_to(Pose(0.3, 0.0, 0.4, 0.0, np.pi, 0.0))
+    assert len(log_of(emulator, "speedL")) == n
+    assert not log_of(emulator, "moveL") or all(not e["protective"]
+                                                 for e in log_of(emulator, "moveL"))
+    assert np.allclose(emulator.state()["twist"], 0.0)
+    arm.stop()  # stopping stays allowed after a fault
+
+
+def test_emergency_stop_is_a_safety_error(arm, emulator):
+    arm.tcp_pose()
+    emulator.request("emergency_stop")
+    time.sleep(0.05)
+    with pytest.raises(SafetyError, match="emergency-stopped"):
+        arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+
+
+def test_frozen_data_is_detected_as_stale(arm, emulator):
+    arm.tcp_pose()
+    emulator.request("freeze")
+    t0 = time.monotonic()
+    with pytest.raises(HardwareError, match=f"{HOST}: no fresh data"):
+        for _ in range(100):
+            arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+            time.sleep(PERIOD_S)
+    assert time.monotonic() - t0 < arm.stale_data_s + 0.1
+    t0 = time.monotonic()
+    arm.close()  # a hung controller never answers stop commands: close must not wait on them
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_dropped_connection_is_a_clear_error(arm, emulator):
+    arm.tcp_pose()
+    emulator.request("drop")
+    time.sleep(0.3)
+    with pytest.raises(HardwareError, match=HOST):
+        for _ in range(50):
+            arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+            time.sleep(PERIOD_S)
+    arm.close()
+    wait_for_ports(HOST)  # the emulated cable is plugged back in after 2 s
+
+
+def test_peer_death_is_a_clear_error_naming_the_host():
+    host = "127.0.0.42"
+    emu = start_emulator(host)
+    try:
+        a = URArm(host, 125.0)
+        a.tcp_pose()
+        emu.request("die")
+        emu.proc.wait(timeout=5)
+        t0 = time.monotonic()
+        with pytest.raises(HardwareError, match=host):
+            for _ in range(100):
+                a.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+                time.sleep(PERIOD_S)
+        assert time.monotonic() - t0 < 2.0
+        a.close()  # closing a dead link must not raise
+    finally:
+        emu.kill()
+
+
+def test_unreachable_host_fails_fast_naming_it():
+    t0 = time.monotonic()
+    with pytest.raises(HardwareError, match=r"127\.0\.0\.2.*port 29999"):
+        URArm("127.0.0.2", 125.0, connect_timeout_s=2.0)
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_silent_host_is_bounded_by_the_probe():
+    """A host that accepts connections but never answers would block ur_rtde (and, through
+    the GIL, every thread) forever; the probe turns it into an error within its timeout."""
+    host = "127.0.0.43"
+    if not ports_free(host):
+        pytest.skip(f"UR ports on {host} are in use")
+    listeners = []
+    for port in (DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT):
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((host, port))
+        s.listen(4)
+        listeners.append(s)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(HardwareError, match=f"{host}.*no greeting"):
+            URArm(host, 125.0, connect_timeout_s=0.5)
+        assert time.monotonic() - t0 < 3.0
+    finally:
+        for s in listeners:
+            s.close()
+
+
+def test_limits_from_the_caller_are_enforced(emulator):
+    emulator.request("clear")
+    emulator.request("set_pose", pose=START_POSE)
+    limits = ArmLimits(max_linear_speed_m_s=0.02)
+    a = URArm(HOST, 125.0, limits=limits)
+    try:
+        for _ in range(50):
+            a.set_tcp_velocity([0.0, 0.0, -0.5, 0, 0, 0], 0.05)
+            time.sleep(PERIOD_S)
+        a.stop()
+        speeds = [np.linalg.norm(e["xd"][:3]) for e in log_of(emulator, "speedL")[-50:]]
+        assert max(speeds) <= 0.02 + 1e-9
+    finally:
+        a.close()
