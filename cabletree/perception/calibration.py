@@ -3,11 +3,11 @@
 The procedure a user runs on a real sensor: record the no-contact frame, press a ball of known
 radius into the gel at several places and depths, and call :func:`calibrate`. Every press gives
 pixels of known slope (the sphere's, inside the contact circle) and known flat pixels (well
-outside it); the colour difference to the no-contact frame of each pixel is binned into a 3-D
-table whose cells hold the mean slope of the pixels that fell into them. Empty cells take the
-nearest filled cell. Where a press's position or depth is unknown (NaN) it is measured from
-the image: the centroid and area of the changed region give the centre and the contact
-radius, and the contact radius and ball radius give the depth.
+outside it); each pixel's colour ratio to the no-contact frame (log, per channel) is binned
+into a 3-D table whose cells hold the mean slope of the pixels that fell into them. Empty cells
+take the nearest filled cell. Where a press's position or depth is unknown (NaN) it is
+measured from the image: the outer contour of the changed region gives the centre and the
+contact radius, and the contact radius and ball radius give the depth.
 
 The table works on images downsampled by ``scale`` (area averaging halves the pixel noise
 per factor of 2 and makes the rest of the pipeline 4x cheaper per factor of 2).

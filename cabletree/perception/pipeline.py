@@ -1,8 +1,9 @@
 """The perception entry point: one tactile frame in, one :class:`CableEstimate` out.
 
-Per frame: downsample, colour difference -> slopes (calibration table), slopes -> depth
-(free-boundary Poisson), contact region -> pose, area, quality and width (PCA), and markers ->
-mean displacement D. Only the marker tracker keeps state between frames.
+Per frame: downsample; colour ratio to the reference frame -> slopes (calibration table), with
+the markers' pixels filled from around them; slopes -> depth (free-boundary Poisson) and the
+untouched gel's level removed; contact region -> pose, area, quality and width (PCA); markers
+-> mean displacement D. Only the marker tracker keeps state between frames.
 """
 
 from __future__ import annotations
