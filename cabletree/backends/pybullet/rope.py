@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
 from cabletree.cables import CableSpec
@@ -292,7 +292,11 @@ class Rope:
         return self.spec.length_m + self.plug_length_m
 
     def smooth_axis(self, s_query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Points and radii of a smooth centreline (cubic spline through the nodes).
+        """Points and radii of a smooth centreline through the nodes.
+
+        A shape-preserving (PCHIP) cubic per coordinate: a global cubic spline overshoots by
+        millimetres next to a sharp bend (measured 2.7 mm above a 1.75 mm cable in the grip),
+        PCHIP stays on the straight capsules there and rounds the corners.
 
         Args:
             s_query: arc lengths from the cable's beginning.
@@ -301,7 +305,7 @@ class Rope:
             ``(points K x 3, radius K)``.
         """
         pts, s, radius = self.centreline()
-        spline = CubicSpline(s, pts, axis=0, bc_type="natural")
+        spline = PchipInterpolator(s, pts, axis=0)
         sq = np.clip(np.asarray(s_query, float), s[0], s[-1])
         out = spline(sq)
         # the plug's radius changes in steps: pick the radius of the piece the point lies on

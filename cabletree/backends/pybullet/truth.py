@@ -120,6 +120,16 @@ class GroundTruth:
         """Total normal force between the cable and the lower pad of a gripper."""
         return self.pad_contact(which).normal_force_n
 
+    def grip_normal_forces_n(self) -> tuple[float, float]:
+        """Normal forces on the moving gripper's lower and upper pads."""
+        body = self.scene.moving_body
+        c = self.scene.world.client
+        out = []
+        for link in (body.LOWER, body.UPPER):
+            cps = p.getContactPoints(body.body, self.scene.rope.body, link, physicsClientId=c)
+            out.append(float(sum(cp[9] for cp in cps)))
+        return out[0], out[1]
+
     def held(self) -> bool:
         """Whether the moving gripper's pads touch the cable."""
         body = self.scene.moving_body
@@ -158,7 +168,7 @@ class GroundTruth:
     def pad_contact(self, which: str) -> PadContact:
         """The true contact on the lower pad of ``"moving"`` or ``"fixed"``, in its frame.
 
-        The centreline is a cubic spline through the capsule nodes, sampled every 0.5 mm over
+        The centreline is a PCHIP curve through the capsule nodes, sampled every 0.5 mm over
         the pad footprint plus :data:`CONTACT_MARGIN_M`, where the cable is near the gel.
         """
         normal, friction = self._pad_forces(which)

@@ -99,7 +99,7 @@ class World:
             for fn in hooks:
                 fn()
             p.stepSimulation(physicsClientId=c)
-        self.steps += n
+            self.steps += 1  # hooks read the clock: keep it exact within a multi-step call
 
     def close(self) -> None:
         """Disconnect; safe to call twice."""

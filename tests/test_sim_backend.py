@@ -1,0 +1,202 @@
+"""The sim backend against the contract: arm, grippers, clock, landmarks, contacts, sensors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cabletree.backends.base import Backend
+from cabletree.backends.pybullet import SIM_LIMITS, SimBackend
+from cabletree.backends.pybullet.backend import FIXED_GRIPPER_POSE, JACK_POSE
+from cabletree.backends.pybullet.truth import CONTACT_MARGIN_M
+from cabletree.errors import BackendError, SafetyError
+from cabletree.types import Pose, SensorGeometry
+
+
+@pytest.fixture(scope="module")
+def sim():
+    backend = SimBackend("usb_nylon", seed=0, randomise=False)
+    yield backend
+    backend.close()
+
+
+def test_is_a_backend_with_calibrated_landmarks(sim):
+    assert isinstance(sim, Backend)
+    marks = sim.landmarks()
+    assert marks["fixed_gripper"] == FIXED_GRIPPER_POSE
+    assert marks["jack"] == JACK_POSE
+
+
+def test_jack_pose_error_is_seeded_and_hidden_from_landmarks():
+    poses = []
+    for seed in (4, 4, 5):
+        with SimBackend("headphone", seed=seed, tactile=False, jack_pose_error_m=1e-3) as s:
+            assert s.landmarks()["jack"] == JACK_POSE
+            poses.append(s.jack_true_pose.position)
+    assert np.array_equal(poses[0], poses[1])
+    assert not np.array_equal(poses[0], poses[2])
+    assert 0 < np.linalg.norm(poses[0][:2] - JACK_POSE.position[:2]) < 5e-3
+
+
+def test_sim_workspace_contains_fixed_gripper_neighbourhood_and_the_travel():
+    arm = SIM_LIMITS.arm
+    assert arm.contains([0.0, 0.0, 0.30]) and arm.contains([0.04 + 0.45, 0.0, 0.30])
+    assert arm.contains(JACK_POSE.position + np.array([0.0, 0.0, 0.05]))
+
+
+def test_clock_advances_in_physics_steps(sim):
+    t0 = sim.clock.now()
+    sim.clock.sleep_until(t0 + 0.0105)
+    assert sim.clock.now() == pytest.approx(t0 + 0.011, abs=1e-12)
+    sim.clock.sleep_until(t0)  # in the past: no step
+    assert sim.clock.now() == pytest.approx(t0 + 0.011, abs=1e-12)
+
+
+def test_tcp_follows_velocity_commands_with_an_acceleration_ramp(sim):
+    sim.reset(0)
+    x0 = sim.arm.tcp_pose().x
+    sim.arm.set_tcp_velocity([0.05, 0, 0, 0, 0, 0], 0.016)
+    sim.clock.sleep(0.002)
+    # the UR-like ramp: 1 m/s^2 -> after 2 ms at most 2 mm/s
+    assert sim.arm.tcp_velocity()[0] <= SIM_LIMITS.arm.max_linear_accel_m_s2 * 0.002 + 1e-9
+    for _ in range(125):
+        sim.arm.set_tcp_velocity([0.05, 0, 0, 0, 0, 0], 0.016)
+        sim.clock.sleep(0.008)
+    # 1 s at 0.05 m/s minus the ramp (v^2 / 2a = 1.25 mm)
+    assert sim.arm.tcp_pose().x - x0 == pytest.approx(0.05 - 0.00125, abs=5e-4)
+    sim.clock.sleep(0.2)  # the command ran out: the arm brakes to rest
+    assert np.allclose(sim.arm.tcp_velocity(), 0.0)
+
+
+def test_workspace_wall_stops_the_tcp_and_moves_outside_are_refused(sim):
+    sim.reset(0)
+    with pytest.raises(SafetyError):
+        sim.arm.move_to(Pose(0.9, 0.0, 0.3))
+    sim.moving_gripper.open()
+    sim.arm.move_to(Pose(0.50, 0.02, 0.32), speed_m_s=0.25)
+    pose = sim.arm.tcp_pose()
+    assert np.allclose(pose.position, [0.50, 0.02, 0.32], atol=1e-3)
+    for _ in range(200):
+        sim.arm.set_tcp_velocity([0.25, 0, 0, 0, 0, 0], 0.016)
+        sim.clock.sleep(0.008)
+    # the arm ramps at its acceleration limit (like the UR), so braking commands issued at
+    # 125 Hz near the wall can overshoot it by about v * tick = 2 mm at full speed
+    assert sim.arm.tcp_pose().x <= SIM_LIMITS.arm.workspace_max[0] + 3e-3
+
+
+def test_move_to_rotates_the_tcp(sim):
+    sim.reset(0)
+    sim.moving_gripper.open()
+    target = Pose(0.2, 0.0, 0.35, 0.0, 0.0, 0.3)
+    sim.arm.move_to(target)
+    got = sim.arm.tcp_pose()
+    assert np.allclose(got.to_array(), target.to_array(), atol=2e-3)
+
+
+def test_grip_normal_force_follows_the_width_target(sim):
+    sim.reset(0)
+    d = sim.cable.diameter_m
+    k = sim.servo_options.stiffness_n_per_m
+    for force in (0.5, 1.5):
+        sim.moving_gripper.command_width(d - 2.0 * force / k)
+        sim.clock.sleep(0.3)
+        # each finger's servo force balances its pad's normal force; the dangling cable
+        # levers extra load onto the lower pad and off the upper one, so compare the mean
+        normal = np.mean([np.mean(sim.truth.grip_normal_forces_n()) for _ in range(5)
+                          if sim.clock.sleep(0.01) is None])
+        assert normal == pytest.approx(force, rel=0.1)
+        assert sim.moving_gripper.width() == pytest.approx(d, abs=2e-4)
+        assert sim.moving_gripper.current_ma() == pytest.approx(
+            force / sim.servo_options.newton_per_ma, rel=0.1)
+
+
+def test_gripper_opens_to_its_limit_at_the_servo_speed(sim):
+    sim.reset(0)
+    sim.moving_gripper.open()
+    sim.clock.sleep(0.2)
+    mid = sim.moving_gripper.width()
+    sim.clock.sleep(0.6)
+    assert 0.02 < mid < 0.09  # limited finger speed: not there at once
+    assert sim.moving_gripper.width() == pytest.approx(0.100, abs=1e-3)
+    sim.fixed_gripper.open()
+    sim.clock.sleep(1.0)
+    assert sim.fixed_gripper.width() == pytest.approx(0.100, abs=1e-3)
+    assert sim.truth.pad_contact("fixed").normal_force_n == 0.0
+
+
+def test_pad_contact_is_a_smooth_centreline_in_the_pad_frame(sim):
+    sim.reset(0)
+    pc = sim.truth.pad_contact("moving")
+    assert pc.in_contact and pc.normal_force_n > 0
+    pts = pc.centreline_m
+    assert pts.shape[0] >= 20 and pts.shape[1] == 2
+    lx, ly = SensorGeometry().size_m
+    assert np.all(np.abs(pts[:, 0]) <= lx / 2 + CONTACT_MARGIN_M + 1e-9)
+    assert np.all(np.abs(pts[:, 1]) <= ly / 2 + CONTACT_MARGIN_M + 1e-9)
+    assert np.ptp(pts[:, 0]) > lx  # the cable crosses the whole pad along X
+    assert np.allclose(pc.radius_m, sim.cable.radius_m)
+    d = np.diff(pts, axis=0)
+    turn = np.abs(np.diff(np.unwrap(np.arctan2(d[:, 1], d[:, 0]))))
+    assert np.max(turn) < 0.05  # smooth: no capsule corners
+    fixed = sim.truth.pad_contact("fixed")
+    assert fixed.in_contact and fixed.normal_force_n > 0
+
+
+def test_true_cable_state_matches_the_geometry():
+    with SimBackend("usb_nylon", seed=2, tactile=False) as s:
+        for _ in range(60):
+            s.arm.set_tcp_velocity([0.025, 0.01, 0, 0, 0, 0], 0.016)
+            s.clock.sleep(0.008)
+        st = s.truth.cable_state()
+        tcp = s.arm.tcp_pose()
+        # the cable point at the pad centre, from y: alpha is its bearing from the fixed pad
+        point = np.array([tcp.x, tcp.y + st.y])
+        assert st.alpha == pytest.approx(math.atan2(point[1], point[0]), abs=0.02)
+        assert abs(st.y) < SensorGeometry().size_m[1] / 2
+
+
+def test_headphone_cable_has_a_plug_with_housing_and_pin():
+    with SimBackend("headphone", seed=0, tactile=False, randomise=False) as s:
+        plug = s.truth.plug_state()
+        assert plug is not None and not plug.seated
+        assert plug.radial_offset_m > 0.1  # hanging far from the jack
+        _, arc, radius = s.rope.centreline()
+        spec = s.cable.plug
+        assert radius[-1] == pytest.approx(spec.diameter_m / 2)
+        assert np.any(np.isclose(radius, spec.housing_diameter_m / 2))
+        assert arc[-1] == pytest.approx(s.cable.length_m + spec.housing_length_m
+                                        + spec.length_m)
+
+
+def test_sensors_are_built_lazily_and_render_frames(sim):
+    sim.reset(0)
+    sensors = sim.sensors
+    assert set(sensors) == {"moving", "fixed"}
+    sim.clock.sleep(0.05)
+    frame = sensors["moving"].read()
+    assert frame.image.shape == (240, 320, 3) and frame.seq >= 0
+    assert not np.array_equal(frame.image, sensors["moving"].reference().image)
+    with SimBackend("usb_nylon", tactile=False, randomise=False) as bare, \
+            pytest.raises(BackendError, match="tactile=False"):
+        _ = bare.sensors
+
+
+def test_gui_without_display_falls_back_to_direct(monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with SimBackend("usb_nylon", gui=True, tactile=False, randomise=False) as s:
+        assert not s.world.gui
+    assert "no display" in capsys.readouterr().err
+
+
+def test_bench_speed_cli_prints_json(capsys):
+    from cabletree.cli import main
+
+    assert main(["bench", "speed", "--duration", "0.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["real_time_factor"] > 0 and out["steps_per_s"] > 0
+    assert out["sim_time_s"] == pytest.approx(0.5, abs=0.01)
+    assert out["max_chain_stretch"] < 0.01
