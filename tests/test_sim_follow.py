@@ -1,0 +1,45 @@
+"""The open-loop follower on random initial configurations, and the followed fraction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cabletree.backends.pybullet import SimBackend
+from cabletree.backends.pybullet.scripted import WORKSPACE_TRAVEL_M, open_loop_follow
+
+
+def test_followed_fraction_is_the_arc_length_that_passed_the_grip():
+    with SimBackend("usb_nylon", seed=0, tactile=False, randomise=False) as sim:
+        s0, held = sim.truth.arc_at_moving_gripper()
+        assert held
+        res = open_loop_follow(sim, travel_m=0.1)
+        assert not res.lost
+        # the straight cable slides through the pads: followed arc = TCP travel
+        assert res.followed_m == pytest.approx(res.travel_m, abs=0.005)
+        assert res.followed_fraction == pytest.approx(
+            res.followed_m / (sim.cable.length_m - s0), rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_open_loop_run_reports_consistently(seed):
+    with SimBackend("usb_nylon", seed=seed, tactile=False) as sim:
+        res = open_loop_follow(sim, travel_m=0.15)
+        assert 0.0 <= res.followed_fraction <= 1.0
+        if res.lost:
+            assert res.travel_m < 0.15 - 1e-3
+            assert not sim.truth.held()
+        assert res.followed_m <= res.travel_m + 0.005
+
+
+@pytest.mark.slow
+def test_open_loop_loses_the_cable_in_most_of_20_random_configurations():
+    fractions, lost = [], []
+    with SimBackend("usb_nylon", seed=0, tactile=False) as sim:
+        for seed in range(20):
+            sim.reset(seed)
+            res = open_loop_follow(sim, speed_m_s=0.025, travel_m=WORKSPACE_TRAVEL_M)
+            fractions.append(res.followed_fraction)
+            lost.append(res.lost)
+    assert sum(lost) > 10, f"lost in only {sum(lost)} of 20 runs"
+    assert float(np.median(fractions)) <= 0.6
