@@ -170,10 +170,17 @@ class DynamixelBus:
         self._drop = 0
         self.received: list[tuple[int, int]] = []  # (id, instruction) of each valid packet
         self._stop = threading.Event()
+        self._last_step = time.monotonic()
+        # One thread only: the servo model advances lazily whenever the bus or a test looks
+        # at it, so no second thread competes for the GIL with the SDK's polling loop.
         self._thread = threading.Thread(target=self._run, daemon=True, name="dxl-bus")
-        self._physics = threading.Thread(target=self._simulate, daemon=True, name="dxl-physics")
         self._thread.start()
-        self._physics.start()
+
+    def read(self, dxl_id: int, addr: int, size: int, signed: bool = False) -> int:
+        """A control-table value as the servo holds it now (for test assertions)."""
+        self.advance()
+        with self.lock:
+            return self.servos[dxl_id].read_raw(addr, size, signed)
 
     def corrupt_next(self, n: int) -> None:
         """Send the next ``n`` status packets with a wrong CRC."""
@@ -191,25 +198,29 @@ class DynamixelBus:
             return
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self._physics.join(timeout=2.0)
         for fd in (self.master, self._slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
 
     # ------------------------------------------------------------------ threads
 
-    def _simulate(self) -> None:
-        dt = 0.002
-        while not self._stop.wait(dt):
-            with self.lock:
+    def advance(self) -> None:
+        """Bring the servo models up to the present time (called before every access)."""
+        with self.lock:
+            now = time.monotonic()
+            elapsed, self._last_step = now - self._last_step, now
+            while elapsed > 1e-9:
+                dt = min(elapsed, 0.002)
                 for s in self.servos.values():
                     s.step(dt)
+                elapsed -= dt
 
     def _run(self) -> None:
         buf = b""
         while not self._stop.is_set():
             ready, _, _ = select.select([self.master], [], [], 0.05)
             if not ready:
+                self.advance()
                 continue
             try:
                 buf += os.read(self.master, 4096)
@@ -242,6 +253,7 @@ class DynamixelBus:
         os.write(self.master, bytes(pkt))
 
     def _handle(self, pkt: bytes) -> None:
+        self.advance()
         dxl_id, inst = pkt[4], pkt[7]
         (crc,) = struct.unpack_from("<H", pkt, len(pkt) - 2)
         body = unstuff(pkt[8:-2])
