@@ -142,7 +142,6 @@ def test_width_maps_through_the_calibration_constants(bus):
     try:
         sent = g.command_width(0.02, current_ma=300.0)
         assert sent == 0.02
-        s = bus.servos[1]
         # sync write has no reply: wait for the bus thread to apply it
         assert wait_until(lambda: bus.read(1, ADDR.goal_position, 4) == 1000 + round(0.02 / 2.5e-5))
         assert bus.read(1, ADDR.goal_current, 2) == round(300.0 / CURRENT_MA_PER_UNIT)
