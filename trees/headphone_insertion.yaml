@@ -22,7 +22,7 @@ trees:
           params: {gripper: fixed}
         - behaviour: MoveToJack
           name: move over the jack
-          params: {landmark: jack, offset_m: [0.0, 0.0, 0.03], speed_m_s: 0.05}
+          params: {landmark: jack, offset_m: [0.0, 0.0, 0.06], speed_m_s: 0.05}
           ports: {jack_pose: "{jack_pose}"}
         - subtree: align_and_insert
           ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}

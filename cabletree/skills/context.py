@@ -49,6 +49,10 @@ CONTROLLERS: tuple[str, ...] = ("lqr", "p", "open-loop", "open-loop-regrasp")
 SKILL_MODULES: tuple[str, ...] = (
     "cabletree.skills.gripper",
     "cabletree.skills.motion",
+    "cabletree.skills.tactile",
+    "cabletree.skills.follow",
+    "cabletree.skills.regrasp",
+    "cabletree.skills.plug",
 )
 """Modules that register skill factories when imported (add yours here, one line)."""
 

@@ -1,0 +1,208 @@
+"""Following the cable: grip control and pose control on tactile estimates, one cycle a step.
+
+Each :meth:`FollowSkill.step` is one arm control cycle (the runner's rate, 125 Hz):
+
+1. poll the moving sensor; on a new frame update the state ``x = [y, theta, alpha]`` (alpha
+   from the TCP pose, the measured y and the calibrated fixed-gripper pose) and the
+   about-to-fall check;
+2. every grip period (60 Hz) integrate the grip controller's finger-opening velocity into the
+   width target;
+3. send the pose controller's TCP twist.
+
+The skill never reads the simulator's truth. It holds still (RUNNING) once it has travelled
+``max_travel_m`` — the tree's workspace-bound condition then starts a regrasp — and ends when
+the imprint is lost: SUCCESS if the robot has slid about the cable's length (its end passed
+through the fingers), FAILURE otherwise (the cable was dropped).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cabletree.control.conditions import FallCheck
+from cabletree.control.grip import GripConfig, GripController
+from cabletree.control.model import load_default_model
+from cabletree.control.pose import PoseController, alpha_from_measurements, make_pose_controller
+from cabletree.skills.context import SkillStatus, register_skill
+from cabletree.types import Pose
+
+if TYPE_CHECKING:
+    from cabletree.skills.context import RobotContext
+    from cabletree.skills.tactile import TactileReader
+
+__all__ = ["DEFAULT_FIXED_GRIPPER", "FollowSkill"]
+
+DEFAULT_FIXED_GRIPPER = Pose(0.0, 0.0, 0.30)
+"""docs/frames.md's fixed-gripper pose, for backends without a calibrated landmark."""
+
+END_FRACTION = 0.9
+"""Share of the cable's length slid after which losing the imprint means "the end"."""
+
+START_SQUEEZE_M = 1.0e-3
+"""How far inside the fingers' resting width on the cable the width target starts."""
+
+LOST_FRAMES = 8
+"""Consecutive frames without a valid imprint after which the cable counts as gone."""
+
+
+class FollowSkill:
+    """Slide along the cable under grip and pose control (see the module docstring).
+
+    Args:
+        context: the robot; its run config names the controller and speed.
+        grip: grip controller settings.
+    """
+
+    def __init__(self, context: RobotContext, grip: GripConfig | None = None):
+        backend = context.backend
+        assert backend is not None
+        self.context = context
+        self.backend = backend
+        self.reader: TactileReader = context.skill("tactile.moving")
+        self.grip = GripController(grip or GripConfig())
+        self.fall = FallCheck()
+        self.fixed_pose = backend.landmarks().get("fixed_gripper", DEFAULT_FIXED_GRIPPER)
+        self.period_s = 1.0 / context.config.control_rate_hz
+        self.state = np.zeros(3)
+        self.controller: PoseController | None = None
+        self.controller_name = ""
+        self.speed_m_s = context.config.speed_m_s
+        self.max_travel_m = 0.45
+        self.message = ""
+        self._active = False
+        self._about = False
+        self._width_target = 0.0
+        self._next_grip = 0.0
+        self._last_t = 0.0
+        self._last_x = 0.0
+        self._stroke_start_x = 0.0
+
+    # ------------------------------------------------------------------ protocol
+
+    def start(self, speed_m_s: float | None = None, controller: str | None = None,
+              max_travel_m: float = 0.45) -> None:
+        """Begin (or resume) following.
+
+        Args:
+            speed_m_s: following speed (None: the run's).
+            controller: pose controller name (None: the run's).
+            max_travel_m: travel along +x from the fixed gripper after which to hold still.
+        """
+        cfg = self.context.config
+        name = controller or cfg.controller
+        if self.controller is None or name != self.controller_name:
+            gain = load_default_model().K if name == "lqr" else None
+            self.controller = make_pose_controller(name, gain=gain, noise_m_s=0.0,
+                                                   seed=cfg.seed)
+            self.controller_name = name
+        self.speed_m_s = cfg.speed_m_s if speed_m_s is None else speed_m_s
+        self.max_travel_m = max_travel_m
+        # Grip force is set through position (the paper): start the width target a little
+        # inside the width the fingers stopped at on the cable; the grip controller then
+        # moves it.
+        gripper = self.backend.moving_gripper
+        self._width_target = max(gripper.width() - START_SQUEEZE_M, gripper.limits.min_width_m)
+        now = self.backend.clock.now()
+        self._next_grip = now
+        self._last_t = now
+        self._last_x = self.backend.arm.tcp_pose().x
+        self._active = True
+        self.message = f"following with {name} at {self.speed_m_s:g} m/s"
+
+    def new_grasp(self) -> None:
+        """Forget everything tied to the previous grasp (called by regrasps)."""
+        self.grip.reset()
+        self.fall.reset()
+        self.reader.reset()
+        self._about = False
+        self.state = np.zeros(3)
+        if self.controller is not None:
+            self.controller.reset()
+
+    def about_to_fall(self) -> bool:
+        """Whether the latest estimates say the cable is about to slip out of the grip.
+
+        Always False under the plain ``open-loop`` controller (the baseline without emergency
+        regrasps), and once about the cable's length has been slid (losing the imprint there
+        is the cable's end, not a fall).
+        """
+        if self.controller_name == "open-loop" or self._near_end():
+            return False
+        return self._about
+
+    def _near_end(self) -> bool:
+        cable = self.context.config.cable
+        return cable is not None and \
+            self.context.stats.follow_distance_m >= END_FRACTION * cable.length_m
+
+    @property
+    def followed_m(self) -> float:
+        """Cable slid through the fingers so far, as the robot measures it (TCP travel)."""
+        return self.context.stats.follow_distance_m
+
+    def step(self) -> SkillStatus:
+        """One arm control cycle (see the module docstring)."""
+        if not self._active:
+            self.start()
+        backend, arm = self.backend, self.backend.arm
+        now = backend.clock.now()
+        tcp = arm.tcp_pose()
+        est = self.reader.poll()
+        if est is not None:
+            if est.valid:
+                alpha = alpha_from_measurements(tcp, est.y, self.fixed_pose)
+                self.state = np.array([est.y, est.theta, alpha])
+            self._about = self.fall.update(est)
+            self.reader.plug.update(est)
+            if self.reader.invalid_run >= LOST_FRAMES:
+                return self._lost()
+        self._grip_cycle(now)
+        stats = self.context.stats
+        if tcp.x - self.fixed_pose.x >= self.max_travel_m:
+            arm.stop()
+            self.message = "at the workspace bound"
+        else:
+            assert self.controller is not None
+            twist = self.controller.command(self.state, self.speed_m_s)
+            arm.set_tcp_velocity(twist, 2.0 * self.period_s)
+            stats.follow_time_s += max(now - self._last_t, 0.0)
+        stats.follow_distance_m += max(tcp.x - self._last_x, 0.0)
+        self._last_t, self._last_x = now, tcp.x
+        return SkillStatus.RUNNING
+
+    def stop(self) -> None:
+        """Stop the arm; keep the grip as it is."""
+        if self._active:
+            self.backend.arm.stop()
+            self._active = False
+
+    # ------------------------------------------------------------------ internals
+
+    def _grip_cycle(self, now: float) -> None:
+        cfg = self.grip.config
+        if now + 1e-9 < self._next_grip:
+            return
+        period = 1.0 / cfg.rate_hz
+        est = self.reader.latest
+        d, s = (est.friction_d, est.quality) if est.valid else (0.0, 0.0)
+        gripper = self.backend.moving_gripper
+        lim = gripper.limits
+        self._width_target += self.grip.update(d, s) * period
+        self._width_target = min(max(self._width_target, lim.min_width_m), lim.max_width_m)
+        gripper.command_width(self._width_target)
+        self._next_grip += period * max(1, math.ceil((now - self._next_grip) / period + 1e-9))
+
+    def _lost(self) -> SkillStatus:
+        self.stop()
+        slid = self.context.stats.follow_distance_m
+        if self._near_end():
+            self.message = f"the cable's end passed through the fingers after {slid:.2f} m"
+            return SkillStatus.SUCCESS
+        self.message = f"cable lost after {slid:.2f} m"
+        return SkillStatus.FAILURE
+
+
+register_skill("follow", FollowSkill)

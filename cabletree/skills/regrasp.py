@@ -1,0 +1,216 @@
+"""Regrasping: feeding the cable to the fixed gripper and gripping again next to it.
+
+The paper's regrasp, used both at the workspace bound (``kind="regular"``) and when the cable
+is about to fall (``kind="emergency"``). One step per control cycle through these phases:
+
+1. ``hold``: the moving gripper squeezes the cable firmly (it must not slide now);
+2. ``open fixed``: the fixed gripper lets go of the cable's earlier part;
+3. ``return``: the moving gripper carries its part of the cable back beside the fixed
+   gripper, placing the cable (by its measured offset y) on the fixed gripper's pad centre;
+4. ``close fixed``: the fixed gripper pinches the cable there;
+5. ``sense``: the fixed gripper's tactile sensor measures where the cable lies in it;
+6. ``release``: only if the cable lies far off the moving pad's centre: the moving gripper
+   opens a little;
+7. ``re-centre``: and moves across so the cable (as the fixed sensor saw it) runs through its
+   pad centre;
+8. ``grip``: the moving gripper closes with the following grasp force; the follow skill
+   starts a new grasp.
+
+Each phase has a time limit; any failure (a gripper that closes on nothing, a move that does
+not arrive) ends the regrasp with FAILURE and a message saying which phase.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from cabletree.skills.context import SkillStatus, register_skill
+from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER
+from cabletree.types import Pose
+
+if TYPE_CHECKING:
+    from cabletree.skills.context import RobotContext
+
+__all__ = ["RegraspConfig", "RegraspSkill"]
+
+
+class RegraspConfig:
+    """Settings of the regrasp (class attributes; override on an instance to tune).
+
+    Attributes:
+        hold_current_ma: moving gripper current while carrying the cable back.
+        fixed_current_ma: fixed gripper current when pinching.
+        grip_current_ma: moving gripper current for the new grasp (as GraspCable's default).
+        return_offset_m: TCP x beside the fixed gripper's pad centre when handing over.
+        release_width_m: moving gripper opening above the cable's diameter while re-centring.
+        move_speed_m_s: speed of the return and re-centring moves.
+        settle_s: time the fingers must be still to count as settled.
+        calm_s: wait after the fixed gripper closes, before sensing.
+        recentre_above_m: re-centre (release, move across, grip again) only when the cable
+            lies further than this from the moving pad's centre; closer, the pose controller
+            centres it while sliding and releasing would only risk dropping it.
+    """
+
+    hold_current_ma = 600.0
+    fixed_current_ma = 600.0
+    grip_current_ma = 300.0
+    return_offset_m = 0.04
+    release_width_m = 0.0015
+    move_speed_m_s = 0.12
+    settle_s = 0.15
+    calm_s = 0.3
+    recentre_above_m = 0.004
+
+
+class RegraspSkill:
+    """The regrasp of the module docstring.
+
+    Args:
+        context: the robot.
+    """
+
+    def __init__(self, context: RobotContext, config: RegraspConfig | None = None):
+        backend = context.backend
+        assert backend is not None
+        self.context = context
+        self.backend = backend
+        self.config = config or RegraspConfig()
+        self.moving = context.skill("gripper.moving")
+        self.fixed = context.skill("gripper.fixed")
+        self.motion = context.skill("motion")
+        self.follow = context.skill("follow")
+        self.fixed_reader = context.skill("tactile.fixed") if "fixed" in backend.sensors \
+            else None
+        self.fixed_pose = backend.landmarks().get("fixed_gripper", DEFAULT_FIXED_GRIPPER)
+        self.message = ""
+        self.kind = "regular"
+        self._phases: list[tuple[str, Callable[[], None], Callable[[], SkillStatus]]] = []
+        self._index = -1
+        self._phase_start = 0.0
+        self._timeout_s = math.inf
+        self._start_s = 0.0
+        self._fixed_y = 0.0
+        self._recentre = False
+
+    def start(self, kind: str = "regular", timeout_s: float = 20.0) -> None:
+        """Begin a regrasp.
+
+        Args:
+            kind: ``"regular"`` (at the workspace bound) or ``"emergency"``.
+            timeout_s: give up after this long on the backend clock.
+        """
+        self.kind = kind
+        self._timeout_s = timeout_s
+        self._start_s = self.backend.clock.now()
+        self.follow.stop()
+        cfg = self.config
+        diameter = self.context.config.cable.diameter_m if self.context.config.cable else 0.004
+        moving_y = self.follow.reader.latest.y if self.follow.reader.latest.valid else 0.0
+        tcp = self.backend.arm.tcp_pose()
+        back = Pose(self.fixed_pose.x + cfg.return_offset_m, self.fixed_pose.y - moving_y,
+                    tcp.z, tcp.rx, tcp.ry, tcp.rz)
+        self._phases = [
+            ("hold", lambda: self.moving.start_grasp(cfg.hold_current_ma, settle_s=cfg.settle_s),
+             self.moving.step),
+            ("open fixed", lambda: self.fixed.start_open(settle_s=0.05), self.fixed.step),
+            ("return", lambda: self.motion.start_move(back, speed_m_s=cfg.move_speed_m_s,
+                                                      timeout_s=15.0), self.motion.step),
+            ("close fixed", lambda: self.fixed.start_grasp(cfg.fixed_current_ma,
+                                                           settle_s=cfg.settle_s),
+             self.fixed.step),
+            ("sense", self._start_sense, self._sense),
+            ("release", lambda: self.moving.start_open(self.moving.gripper.width()
+                                                       + cfg.release_width_m,
+                                                       settle_s=cfg.settle_s,
+                                                       min_release_m=cfg.release_width_m / 2),
+             self.moving.step),
+            ("re-centre", self._start_recentre, self.motion.step),
+            ("grip", lambda: self.moving.start_grasp(cfg.grip_current_ma,
+                                                     min_object_width_m=diameter / 4,
+                                                     settle_s=cfg.settle_s),
+             self.moving.step),
+        ]
+        self._index = -1
+        self._advance()
+
+    def step(self) -> SkillStatus:
+        """One control cycle of the current phase."""
+        if self._index < 0:
+            self.message = "no regrasp started"
+            return SkillStatus.FAILURE
+        if self.backend.clock.now() - self._start_s > self._timeout_s:
+            self.stop()
+            self.message = f"{self.kind} regrasp timed out in phase '{self._phase_name}'"
+            return SkillStatus.FAILURE
+        name, _, stepper = self._phases[self._index]
+        status = stepper()
+        if status == SkillStatus.FAILURE:
+            detail = getattr(self._owner(name), "message", "")
+            self.stop()
+            self.message = f"{self.kind} regrasp failed in phase '{name}': {detail}"
+            return SkillStatus.FAILURE
+        if status == SkillStatus.SUCCESS:
+            if self._index + 1 >= len(self._phases):
+                self._index = -1
+                self.follow.new_grasp()
+                self.message = f"{self.kind} regrasp done"
+                return SkillStatus.SUCCESS
+            self._advance()
+        return SkillStatus.RUNNING
+
+    def stop(self) -> None:
+        """Stop moving; both grippers keep their targets."""
+        if self._index >= 0:
+            self.motion.stop()
+            self._index = -1
+
+    # ------------------------------------------------------------------ phases
+
+    @property
+    def _phase_name(self) -> str:
+        return self._phases[self._index][0] if 0 <= self._index < len(self._phases) else "-"
+
+    def _owner(self, phase: str) -> object:
+        return {"return": self.motion, "re-centre": self.motion,
+                "open fixed": self.fixed, "close fixed": self.fixed}.get(phase, self.moving)
+
+    def _advance(self) -> None:
+        self._index += 1
+        if self._phases[self._index][0] in ("release", "re-centre") and not self._recentre:
+            self._index += 2
+        name, starter, _ = self._phases[self._index]
+        self._phase_start = self.backend.clock.now()
+        self.message = f"{self.kind} regrasp: {name}"
+        starter()
+
+    def _start_sense(self) -> None:
+        self._fixed_y = 0.0
+        self._recentre = False
+        if self.fixed_reader is not None:
+            self.fixed_reader.reset()
+
+    def _sense(self) -> SkillStatus:
+        """Wait for a valid estimate from the fixed sensor (or go on without one)."""
+        if self.fixed_reader is None:
+            return SkillStatus.SUCCESS
+        if self.backend.clock.now() - self._phase_start < self.config.calm_s:
+            return SkillStatus.RUNNING  # let the dangling part's swing die down first
+        est = self.fixed_reader.poll()
+        if est is not None and est.valid:
+            self._fixed_y = est.y
+            offset = self._fixed_y - (self.backend.arm.tcp_pose().y - self.fixed_pose.y)
+            self._recentre = abs(offset) > self.config.recentre_above_m
+            return SkillStatus.SUCCESS
+        if self.backend.clock.now() - self._phase_start > self.config.calm_s + 0.5:
+            return SkillStatus.SUCCESS  # no imprint: keep the grip as it is
+        return SkillStatus.RUNNING
+
+    def _start_recentre(self) -> None:
+        tcp = self.backend.arm.tcp_pose()
+        target = Pose(tcp.x, self.fixed_pose.y + self._fixed_y, tcp.z, tcp.rx, tcp.ry, tcp.rz)
+        self.motion.start_move(target, speed_m_s=0.02, timeout_s=5.0)
+
+
+register_skill("regrasp", RegraspSkill)
