@@ -1,0 +1,58 @@
+# Hardware configuration for `cabletree run TREE --backend real --hardware examples/hardware.yaml`.
+#
+# The set-up of She et al. (RSS 2020): a UR5 carrying the moving tactile gripper, a second
+# gripper fixed on the table, a GelSight camera in each gripper's lower finger.
+# Units are SI (m, s, mA for currents). Relative paths are relative to this file.
+# `cabletree` validates the whole file before it connects to anything, and names the
+# file, line and field of any mistake.
+
+arm:
+  host: 192.168.1.10        # the UR controller (remote control enabled on e-series)
+  frequency_hz: 125         # RTDE rate; leave out for the controller's own (CB3 125, e-series 500)
+  connect_timeout_s: 5.0    # bound on each connection step; an unreachable robot fails within it
+  watchdog_min_hz: 10.0     # the controller stops the arm if commands come slower than this
+  stale_data_s: 0.1         # lost-link detection: the robot's timestamp must advance this often
+
+moving_gripper:             # Dynamixel XM430-W210-T in the gripper on the arm
+  port: /dev/ttyUSB0
+  baudrate: 57600
+  id: 1
+  # width calibration: goal_position_ticks = zero_offset_ticks + width_m / m_per_tick
+  zero_offset_ticks: 1850   # servo position with the fingers touching (measure it)
+  m_per_tick: 2.4e-5        # finger opening per tick (negative if opening lowers the ticks)
+  max_current_ma: 600       # motor current limit = the largest squeeze force
+  min_width_m: 0.0
+  max_width_m: 0.100
+  retries: 3                # extra attempts per bus transaction before giving up
+
+fixed_gripper:              # the gripper on the table that holds the cable's beginning
+  port: /dev/ttyUSB0        # may share the bus with the moving gripper (different id)
+  baudrate: 57600
+  id: 2
+  zero_offset_ticks: 1900
+  m_per_tick: 2.4e-5
+  max_current_ma: 800
+
+sensors:
+  moving:
+    source: 0               # camera device index; or a video file, or a stream URL
+    crop_px: 20             # border cropped before resizing to 320 x 240
+    reference_frames: 10    # no-contact frames averaged at start: keep the gel untouched
+    calibration: calibration/moving.npz   # from the ball-press calibration (perception)
+    mm_per_px: 0.0634
+  fixed:
+    source: 1
+    crop_px: 20
+    calibration: calibration/fixed.npz
+
+limits:                     # the safety envelope, enforced for every command (optional)
+  workspace_min: [-0.10, -0.25, 0.05]   # TCP box in the robot base frame, m
+  workspace_max: [0.60, 0.25, 0.80]
+  max_linear_speed_m_s: 0.25
+  max_angular_speed_rad_s: 1.0
+  max_linear_accel_m_s2: 1.0
+  max_angular_accel_rad_s2: 4.0
+
+landmarks:                  # calibrated fixture poses [x, y, z, rx, ry, rz] (optional)
+  fixed_gripper: [0.0, 0.0, 0.30, 0.0, 0.0, 0.0]
+  jack: [0.45, 0.15, 0.20, 0.0, 0.0, 0.0]
