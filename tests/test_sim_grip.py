@@ -34,7 +34,6 @@ def _hanging_scene(cable: str, squeeze_n: float):
     body = MovingGripperBody(world.client, tcp, SensorGeometry(), servo, world.dt, G)
     body.place(tcp, np.array([0.0, math.pi / 2, 0.0]), spec.diameter_m)
     body.servo.set_target(0.0, squeeze_n / servo.newton_per_ma)
-    world.add_pre_step(rope.apply_springs)
     world.add_pre_step(body.servo.step)
     weight_below = spec.linear_density_kg_per_m * (spec.length_m - above) * G
     return world, rope, body, weight_below

@@ -309,7 +309,7 @@ class SimBackend(Backend):
                                   physicsClientId=c)
 
     def _install_step_hook(self) -> None:
-        rope, servo, arm = self.rope, self.moving_body.servo, self._arm
+        servo, arm = self.moving_body.servo, self._arm
         fixed, truth = self.fixed_body, self._truth
         world = self.world
         fixed_every = max(1, round(1.0 / (60.0 * world.dt)))
@@ -317,8 +317,10 @@ class SimBackend(Backend):
         state = {"k": 0}
 
         def pre_step() -> None:
-            rope.apply_springs()
-            servo.step()
+            # bending springs and the finger force law run inside PyBullet; only ramps and
+            # low-rate bookkeeping run here
+            if servo.ramping:
+                servo.step()
             arm.pre_step()
             k = state["k"] = state["k"] + 1
             if k % fixed_every == 0:

@@ -2,7 +2,7 @@
 
 Finger drive (both grippers) models the XM430-W210 in current-based position mode behind the
 paper's slide-crank linkage: the width target is followed with a limited finger speed (the
-profile velocity), and each finger is pushed by a spring-damper force toward its target,
+profile velocity), and each finger is pushed by a spring-damper force toward its reference,
 ``F = clip(K (q_ref - q) - D dq, +-F_max)``, with ``F_max`` proportional to the current limit.
 So closing the target below the cable's width presses harder, up to the current limit, as on
 the real gripper. ``K`` and the finger mass put the servo's bandwidth near 50 Hz.
@@ -66,60 +66,83 @@ class ServoOptions:
 
 
 class FingerServo:
-    """Per-step force law of two fingers on prismatic joints ``q`` = half opening.
+    """The finger drive of two prismatic joints ``q`` = half opening (module notes).
+
+    The spring-damper force law runs inside PyBullet (``PD_CONTROL``: an explicit PD torque
+    computed by the physics server every step, clamped to the force limit), so no Python runs
+    per physics step unless the reference is moving at the profile speed.
 
     Args:
         client: PyBullet client.
         body: multibody holding the finger joints.
         joints: the two finger joint indices (upper, lower).
         axes_local: each joint's axis in the TCP link frame.
-        tcp_link: link whose orientation the axes are expressed in (-1 = base).
         options: drive constants.
         dt: physics step.
+        gravity: gravity magnitude (for the compensation).
     """
 
     def __init__(self, client: int, body: int, joints: tuple[int, int],
-                 axes_local: tuple[np.ndarray, np.ndarray], tcp_link: int,
-                 options: ServoOptions, dt: float, gravity: float):
+                 axes_local: tuple[np.ndarray, np.ndarray], options: ServoOptions, dt: float,
+                 gravity: float):
         self.client, self.body, self.joints = client, body, list(joints)
         self.axes_local = np.asarray(axes_local, float)
-        self.tcp_link = tcp_link
         self.options = options
         self.dt = dt
         self.gravity = gravity
         self.target_half_m = 0.05
         self.reference_half_m = 0.05
         self.max_force_n = options.newton_per_ma * 1000.0
-        self.last_force_n = (0.0, 0.0)
+        self.gravity_comp_n = (0.0, 0.0)
+        self.ramping = False
         self.update_orientation([0, 0, 0, 1.0])
 
     def set_target(self, width_m: float, current_ma: float) -> None:
         """New opening target and current limit."""
         self.target_half_m = width_m / 2.0
         self.max_force_n = self.options.newton_per_ma * current_ma
+        self.ramping = self.target_half_m != self.reference_half_m
+        self._send()
 
     def reset(self, half_m: float) -> None:
         """Put reference and target at ``half_m`` (the fingers are placed there)."""
         self.target_half_m = self.reference_half_m = half_m
-        self.last_force_n = np.zeros(2)
+        self.ramping = False
+        self._send()
 
     def step(self) -> None:
-        """Compute and apply the finger forces for the next physics step."""
-        o = self.options
-        step = o.max_speed_m_s * self.dt
+        """Advance the reference at the profile speed (call every physics step)."""
+        if not self.ramping:
+            return
+        step = self.options.max_speed_m_s * self.dt
         err = self.target_half_m - self.reference_half_m
-        self.reference_half_m += min(max(err, -step), step)
-        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        (q0, v0, _, _), (q1, v1, _, _) = states
-        k, d, fmax = o.stiffness_n_per_m, o.damping_n_s_per_m, self.max_force_n
-        ref = self.reference_half_m
-        f0 = min(max(k * (ref - q0) - d * v0, -fmax), fmax)
-        f1 = min(max(k * (ref - q1) - d * v1, -fmax), fmax)
-        self.last_force_n = (f0, f1)
-        # gravity compensation (the servo's integral term on the real gripper)
-        g0, g1 = self.gravity_comp_n
-        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL,
-                                    forces=[f0 + g0, f1 + g1], physicsClientId=self.client)
+        if abs(err) <= step:
+            self.reference_half_m = self.target_half_m
+            self.ramping = False
+        else:
+            self.reference_half_m += step if err > 0 else -step
+        self._send()
+
+    def _send(self) -> None:
+        o = self.options
+        k, d = o.stiffness_n_per_m, o.damping_n_s_per_m
+        # gravity compensation (the servo's integral term on the real gripper) as a target
+        # offset: k (ref + g / k - q) = k (ref - q) + g
+        targets = [self.reference_half_m + g / k for g in self.gravity_comp_n]
+        p.setJointMotorControlArray(self.body, self.joints, p.PD_CONTROL,
+                                    targetPositions=targets, targetVelocities=[0.0, 0.0],
+                                    positionGains=[k, k], velocityGains=[d, d],
+                                    forces=[self.max_force_n] * 2, physicsClientId=self.client)
+
+    def forces_n(self) -> tuple[float, float]:
+        """Present drive force of each finger (positive closes), from the force law."""
+        o = self.options
+        st = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        out = []
+        for (q, v, _, _) in st:
+            f = o.stiffness_n_per_m * (self.reference_half_m - q) - o.damping_n_s_per_m * v
+            out.append(min(max(f, -self.max_force_n), self.max_force_n))
+        return out[0], out[1]
 
     def update_orientation(self, quat) -> None:
         """Recompute gravity compensation for a new TCP orientation (the arm calls this)."""
@@ -127,6 +150,7 @@ class FingerServo:
         axes = self.axes_local @ m.T
         comp = self.options.finger_mass_kg * self.gravity * axes[:, 2]
         self.gravity_comp_n = (float(comp[0]), float(comp[1]))
+        self._send()
 
     def half_openings(self) -> np.ndarray:
         """Present joint positions (half openings) of both fingers."""
@@ -202,7 +226,7 @@ class MovingGripperBody:
                                     forces=[0, 0], physicsClientId=client)
         self.servo = FingerServo(client, self.body, (self.UPPER, self.LOWER),
                                  (np.array([0, 0, 1.0]), np.array([0, 0, -1.0])),
-                                 self.TCP_LINK, servo, dt, gravity)
+                                 servo, dt, gravity)
         self.place(np.asarray(tcp_start, float), np.zeros(3), 0.05)
 
     def place(self, tcp_position: np.ndarray, euler_zyx: np.ndarray, width_m: float) -> None:
@@ -336,7 +360,7 @@ class SimGripper(Gripper):
         opts = self.body.servo.options if isinstance(self.body, MovingGripperBody) \
             else self.body.options
         if isinstance(self.body, MovingGripperBody):
-            force = float(np.mean(np.abs(self.body.servo.last_force_n)))
+            force = float(np.mean(np.abs(self.body.servo.forces_n())))
         else:
             force = self.body.squeeze_n
         return force / opts.newton_per_ma if math.isfinite(force) else 0.0

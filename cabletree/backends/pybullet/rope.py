@@ -10,8 +10,8 @@ truth reports is the numerical residue, ~1e-15), and the solver only has to work
 Cable torsion is not modelled (a round cable's twist does not change its imprint).
 
 Bending: a spring torque ``-k (q - q_rest) - c dq`` on every joint with ``k = EI / segment``
-(a discrete elastica), applied once per physics step with one ``getJointStates`` and one
-``setJointMotorControlArray`` call. ``q_rest`` carries the cable's natural (plastic) curvature:
+(a discrete elastica), computed by PyBullet's explicit ``PD_CONTROL`` motor every physics step
+(measured identical to the same law applied from Python, at no Python cost per step). ``q_rest`` carries the cable's natural (plastic) curvature:
 seeded random curvature and twist of the rest shape is what makes an open-loop slide lose the
 cable. The capsules' rotational inertia is scaled up (x ``inertia_scale``) so the explicit
 springs stay stable at a 1 ms step for the stiffest preset.
@@ -201,14 +201,25 @@ class Rope:
         a = np.asarray(angles, float).reshape(self.n_joints)
         self.rest_angles = a.copy()
         self._rest_list = a.tolist()
+        self._apply_springs()
 
-    def apply_springs(self) -> None:
-        """Bending torques for the next physics step (call once per step)."""
-        states = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        k, c, rest = self.stiffness, self.damping, self._rest_list
-        tau = [k * (r - s[0]) - c * s[1] for s, r in zip(states, rest, strict=True)]
-        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL,
-                                    forces=tau, physicsClientId=self.client)
+    def _apply_springs(self) -> None:
+        # PD_CONTROL is an explicit PD torque computed by the physics server every step:
+        # tau = k (q_rest - q) - c dq, exactly the spring law, with no Python per step
+        n = self.n_joints
+        p.setJointMotorControlArray(self.body, self.joints, p.PD_CONTROL,
+                                    targetPositions=self._rest_list,
+                                    targetVelocities=[0.0] * n,
+                                    positionGains=[self.stiffness] * n,
+                                    velocityGains=[self.damping] * n,
+                                    forces=[1e3] * n, physicsClientId=self.client)
+
+    def spring_torques(self) -> np.ndarray:
+        """The bending torques acting now (for checks): ``k (q_rest - q) - c dq``."""
+        st = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        q = np.array([s[0] for s in st])
+        dq = np.array([s[1] for s in st])
+        return self.stiffness * (self.rest_angles - q) - self.damping * dq
 
     def set_configuration(self, base_position: np.ndarray, base_quat: np.ndarray,
                           angles: np.ndarray, velocities: np.ndarray | None = None) -> None:
