@@ -16,7 +16,9 @@ is about to fall (``kind="emergency"``). One step per control cycle through thes
 8. ``grip``: the moving gripper closes with the following grasp force; the follow skill
    starts a new grasp.
 
-Each phase has a time limit; any failure (a gripper that closes on nothing, a move that does
+A regrasp asked for before the cable has slid ``min_progress_m`` since the previous one fails
+at once: regrasping in place again and again would never end. Each phase has a time limit;
+any failure (a gripper that closes on nothing, a move that does
 not arrive) ends the regrasp with FAILURE and a message saying which phase.
 """
 
@@ -48,6 +50,8 @@ class RegraspConfig:
         move_speed_m_s: speed of the return and re-centring moves.
         settle_s: time the fingers must be still to count as settled.
         calm_s: wait after the fixed gripper closes, before sensing.
+        min_progress_m: a regrasp asked for before the cable has slid this far since the
+            previous one fails at once (regrasping again would loop without progress).
         recentre_above_m: re-centre (release, move across, grip again) only when the cable
             lies further than this from the moving pad's centre; closer, the pose controller
             centres it while sliding and releasing would only risk dropping it.
@@ -57,11 +61,12 @@ class RegraspConfig:
     fixed_current_ma = 600.0
     grip_current_ma = 300.0
     return_offset_m = 0.04
-    release_width_m = 0.0015
+    release_width_m = 0.0005
     move_speed_m_s = 0.12
     settle_s = 0.15
     calm_s = 0.3
-    recentre_above_m = 0.004
+    min_progress_m = 0.005
+    recentre_above_m = 0.0025
 
 
 class RegraspSkill:
@@ -93,6 +98,8 @@ class RegraspSkill:
         self._start_s = 0.0
         self._fixed_y = 0.0
         self._recentre = False
+        self._stalled = False
+        self._last_slid: float | None = None
 
     def start(self, kind: str = "regular", timeout_s: float = 20.0) -> None:
         """Begin a regrasp.
@@ -103,6 +110,10 @@ class RegraspSkill:
         """
         self.kind = kind
         self._timeout_s = timeout_s
+        slid = self.context.stats.follow_distance_m
+        self._stalled = (self._last_slid is not None
+                         and slid - self._last_slid < self.config.min_progress_m)
+        self._last_slid = slid
         self._start_s = self.backend.clock.now()
         self.follow.stop()
         cfg = self.config
@@ -137,6 +148,11 @@ class RegraspSkill:
 
     def step(self) -> SkillStatus:
         """One control cycle of the current phase."""
+        if self._stalled:
+            self._stalled = False
+            self.message = (f"{self.kind} regrasp refused: the cable slid less than "
+                            f"{self.config.min_progress_m * 1e3:.0f} mm since the last regrasp")
+            return SkillStatus.FAILURE
         if self._index < 0:
             self.message = "no regrasp started"
             return SkillStatus.FAILURE
