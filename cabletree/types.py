@@ -152,9 +152,10 @@ class CableEstimate:
             proportional to the friction force.
         valid: False when no usable contact was found (the other values are then meaningless).
         stamp_s: time stamp of the frame the estimate came from, seconds.
-        depth: mean indentation depth over the contact region, metres (with ``width`` it
-            gives the curvature of the pressed body, which tells the plug from the cable at
-            any grip force).
+        depth: mean indentation depth of the contact near the pad centre, metres.
+        radius: radius of curvature of the imprint across its axis near the pad centre,
+            metres: the pressed body's radius, nearly independent of the grip force, so it
+            tells the plug housing from the cable (0 when it cannot be measured).
     """
 
     y: float = 0.0
@@ -166,6 +167,7 @@ class CableEstimate:
     valid: bool = False
     stamp_s: float = 0.0
     depth: float = 0.0
+    radius: float = 0.0
 
 
 @dataclass(frozen=True)

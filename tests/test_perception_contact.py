@@ -121,3 +121,17 @@ def test_width_is_read_at_the_pad_centre():
         shape = measure_contact(z, 2 * STEP)
         w_thin = measure_contact(thin, 2 * STEP).width_m
         assert (shape.width_m > 1.4 * w_thin) == wide
+
+
+@pytest.mark.parametrize("radius_mm, depth_mm", [(1.75, 0.4), (1.1, 0.15), (3.0, 0.2)])
+def test_profile_radius_is_the_bodys_radius(radius_mm, depth_mm):
+    """The curvature fitted to the top of the profile gives the cylinder's radius.
+
+    Bound 8 %: the fit uses the part deeper than 40 % of the peak, |t| < sqrt(1.2 r d); a
+    circle curves more than its osculating parabola there (by ~t^4 / 8 r^3), which lowers the
+    fitted radius by up to ~(t / r)^2 / 5 = 5.5 % for the deepest case.
+    """
+    X, Y = pad_grid(GEOM, scale=2)
+    z, *_ = cylinder(X, Y, radius_mm * 1e-3, depth_mm * 1e-3, 1e-3, 0.3)
+    shape = measure_contact(z, 2 * STEP)
+    assert shape.radius_m == pytest.approx(radius_mm * 1e-3, rel=0.08)

@@ -13,25 +13,36 @@ K = 1.0e8  # gel foundation modulus used to turn loads into depths, Pa/m
 
 
 def _estimate(radius_m: float, normal_n: float, rng: np.random.Generator,
-              noise: float = 0.05, valid: bool = True, quality: float = 1.0) -> CableEstimate:
+              noise: float = 0.05, valid: bool = True, quality: float = 1.0,
+              with_radius: bool = True) -> CableEstimate:
     """What perception would report for a cylinder pressed by a load over a 20 mm pad.
 
     Depth from the line load of a Winkler layer, q = (4/3) k sqrt(2 r) d^1.5; the region is
-    cut at 20 % of the depth (width x 0.89, mean depth x 0.73); 5 % multiplicative noise.
+    cut at 20 % of the depth (width x 0.89, mean depth x 0.73); 5 % multiplicative noise
+    (10 % on the fitted profile radius).
     """
     q = normal_n / 0.02
     d = (q / ((4 / 3) * K * math.sqrt(2 * radius_m))) ** (2 / 3)
     width = 2 * math.sqrt(2 * radius_m * d) * 0.89 * (1 + noise * rng.standard_normal())
     depth = 0.73 * d * (1 + noise * rng.standard_normal())
+    fitted = radius_m * (1 + 2 * noise * rng.standard_normal()) if with_radius else 0.0
     return CableEstimate(y=0.0, theta=0.0, contact_area=width * 0.02, quality=quality,
-                         width=width, depth=depth, valid=valid)
+                         width=width, depth=depth, radius=fitted, valid=valid)
 
 
-def test_imprint_radius_is_load_independent():
+def test_imprint_radius_prefers_the_fitted_radius():
     rng = np.random.default_rng(0)
-    r = [imprint_radius(_estimate(1.1e-3, n, rng, noise=0.0)) for n in (0.5, 1.0, 3.0)]
-    assert max(r) / min(r) < 1.0001
+    est = _estimate(1.1e-3, 1.0, rng, noise=0.0)
+    assert imprint_radius(est) == est.radius
     assert imprint_radius(CableEstimate()) == 0.0
+
+
+def test_imprint_radius_fallback_is_load_independent():
+    """Without a fitted radius, width^2 / (8 depth) of a parabolic cut stays put."""
+    rng = np.random.default_rng(0)
+    r = [imprint_radius(_estimate(1.1e-3, n, rng, noise=0.0, with_radius=False))
+         for n in (0.5, 1.0, 3.0)]
+    assert max(r) / min(r) < 1.0001
 
 
 def test_no_plug_over_a_long_follow_with_changing_grip():

@@ -180,46 +180,58 @@ def _radius_profile(s: np.ndarray, s_housing: float, r_cable: float, plug) -> np
     return r
 
 
-def _plug_sweeps(renderer, pipeline: TactilePipeline, args: argparse.Namespace) -> dict:
+def _plug_sweep(renderer, pipeline: TactilePipeline, args: argparse.Namespace, i: int,
+                trace: list | None = None) -> float | None:
+    """One seeded sweep toward the housing; the arc length (pad centre) where the plug was
+    felt, or None. ``trace`` collects ``(arc, estimate, detector baseline)`` per frame."""
     cable = PRESETS["headphone"]
     plug = cable.plug
-    g = renderer.geometry
-    half_x = g.size_m[0] / 2.0
     s_h = cable.length_m  # the housing starts where the cable ends
     s_end = s_h + plug.housing_length_m + plug.length_m
     step = args.sweep_step_mm * 1e-3
-    errors, false_hits, missed = [], 0, 0
-    frame_no = 1 << 24
+    rng = np.random.default_rng([args.seed, 0x91, i])
+    ph = rng.uniform(0, 2 * math.pi, 3)
+    lam = rng.uniform(0.08, 0.3, 3)
+    y_amp = rng.uniform(0.5e-3, 3e-3)
+    th_amp = math.radians(rng.uniform(3.0, 20.0))
+    detector = PlugDetector()
+    pipeline.reset()
+    s_c = max(s_h - args.follow_length_m, 0.0)
+    frame_no = (1 << 24) + (i << 16)
+    breaks = np.array([s_h, s_h + plug.housing_length_m])
+    while s_c <= s_h + 15e-3:
+        y = y_amp * math.sin(2 * math.pi * s_c / lam[0] + ph[0])
+        th = th_amp * math.sin(2 * math.pi * s_c / lam[1] + ph[1])
+        lo, hi = GRIP_RANGE_N
+        normal = lo + (hi - lo) * 0.5 * (1 + math.sin(2 * math.pi * s_c / lam[2] + ph[2]))
+        top = min(s_c + 0.026, s_end)
+        grid = np.arange(s_c - 0.026, top, 0.5e-3)
+        arc = np.union1d(grid, np.concatenate([breaks - 1e-6, breaks]))
+        arc = arc[(arc >= grid[0]) & (arc <= top)]
+        pts = _arc(y, th, 0.0, arc - s_c)
+        radius = _radius_profile(arc, s_h, cable.radius_m, plug)
+        f = 0.8 * cable.friction * normal
+        contact = PadContact(pts, radius, normal, (-f, 0.0), True)
+        image = renderer.render(contact, frame_index=frame_no)
+        frame_no += 1
+        est = pipeline.estimate(TactileFrame(image, frame_no / 30.0, frame_no, "moving"))
+        felt = detector.update(est)
+        if trace is not None:
+            trace.append((s_c, est, detector.baseline_m))
+        if felt:
+            return s_c
+        s_c += step
+    return None
+
+
+def _plug_sweeps(renderer, pipeline: TactilePipeline, args: argparse.Namespace) -> dict:
+    cable = PRESETS["headphone"]
+    half_x = renderer.geometry.size_m[0] / 2.0
+    s_h = cable.length_m
+    errors, false_hits, missed, felt = [], 0, 0, []
     for i in range(args.plug_sweeps):
-        rng = np.random.default_rng([args.seed, 0x91, i])
-        ph = rng.uniform(0, 2 * math.pi, 3)
-        lam = rng.uniform(0.08, 0.3, 3)
-        y_amp = rng.uniform(0.5e-3, 3e-3)
-        th_amp = math.radians(rng.uniform(3.0, 20.0))
-        detector = PlugDetector()
-        pipeline.reset()
-        s_c = max(s_h - args.follow_length_m, 0.0)
-        fired_at = None
-        while s_c <= s_h + 15e-3:
-            y = y_amp * math.sin(2 * math.pi * s_c / lam[0] + ph[0])
-            th = th_amp * math.sin(2 * math.pi * s_c / lam[1] + ph[1])
-            lo, hi = GRIP_RANGE_N
-            normal = lo + (hi - lo) * 0.5 * (1 + math.sin(2 * math.pi * s_c / lam[2] + ph[2]))
-            grid = np.arange(s_c - 0.026, min(s_c + 0.026, s_end), 0.5e-3)
-            breaks = np.array([s_h, s_h + plug.housing_length_m])
-            arc = np.union1d(grid, np.concatenate([breaks - 1e-6, breaks]))
-            arc = arc[(arc >= grid[0]) & (arc <= min(s_c + 0.026, s_end))]
-            pts = _arc(y, th, 0.0, arc - s_c)
-            radius = _radius_profile(arc, s_h, cable.radius_m, plug)
-            f = 0.8 * cable.friction * normal
-            contact = PadContact(pts, radius, normal, (-f, 0.0), True)
-            image = renderer.render(contact, frame_index=frame_no)
-            frame_no += 1
-            est = pipeline.estimate(TactileFrame(image, frame_no / 30.0, frame_no, "moving"))
-            if detector.update(est):
-                fired_at = s_c
-                break
-            s_c += step
+        fired_at = _plug_sweep(renderer, pipeline, args, i)
+        felt.append(None if fired_at is None else (fired_at - s_h) * 1e3)
         if fired_at is None:
             missed += 1
         elif fired_at < s_h - half_x:
@@ -234,6 +246,7 @@ def _plug_sweeps(renderer, pipeline: TactilePipeline, args: argparse.Namespace) 
         "false_plug_detections": int(false_hits),
         "plug_missed": int(missed),
         "plug_sweeps": int(args.plug_sweeps),
+        "plug_felt_at_mm": felt,
         "plug_sweeps_synthetic": True,
     }
 

@@ -36,6 +36,8 @@ class ContactParams:
         width_bin_m: length of the slices along the axis in which the width is measured.
         centre_window_m: the width is the median over the slices within this distance (along
             the axis) of the axis point nearest the pad centre.
+        top_fraction: the profile's curvature is fitted where it is deeper than this fraction
+            of its deepest point.
     """
 
     min_depth_m: float = 0.03e-3
@@ -45,6 +47,7 @@ class ContactParams:
     quality_area_m2: float = 5e-6
     width_bin_m: float = 0.5e-3
     centre_window_m: float = 2e-3
+    top_fraction: float = 0.4
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,8 @@ class ContactShape:
             region does not reach the pad centre's slices.
         max_depth_m: deepest indentation in the region.
         mean_depth_m: mean indentation over the slices the width is measured in.
+        radius_m: radius of curvature of the depth profile across the axis in those slices
+            (the pressed body's radius; 0 when it cannot be fitted).
         valid: False when there is no contact.
     """
 
@@ -70,6 +75,7 @@ class ContactShape:
     width_m: float = 0.0
     max_depth_m: float = 0.0
     mean_depth_m: float = 0.0
+    radius_m: float = 0.0
     valid: bool = False
 
 
@@ -172,12 +178,33 @@ def measure_contact(depth_m: np.ndarray, step_m: float,
     near = (at_centre >= 0.0) & (at_centre < nb * bin_m)
     width = 0.0
     mean_depth = 0.0
+    radius = 0.0
     if near.any():
         slice_counts = np.bincount((at_centre[near] * (1.0 / bin_m)).astype(np.int64),
                                    minlength=nb)[:nb]
         width = float(np.median(slice_counts)) * step_m * step_m / bin_m
-        mean_depth = float(depth_m[rows[near], cols[near]].mean())
+        z = depth_m[rows[near], cols[near]]
+        mean_depth = float(z.mean())
+        radius = _profile_radius(((y - cy) * c - (x - cx) * s)[near], z, params.top_fraction)
     inside = depth_m[rows, cols]
     return ContactShape(y=y0, theta=theta, centroid_m=(cx, cy), area_m2=n * step_m * step_m,
                         width_m=width, max_depth_m=float(inside.max()),
-                        mean_depth_m=mean_depth, valid=True)
+                        mean_depth_m=mean_depth, radius_m=radius, valid=True)
+
+
+def _profile_radius(across_m: np.ndarray, depth_m: np.ndarray, top_fraction: float) -> float:
+    """Radius of curvature of the depth profile across the axis, from its top part.
+
+    A cylinder of radius r leaves z = d - t^2 / (2 r) near its axis; the gel's (Gaussian)
+    smoothing shifts such a parabola down but keeps its curvature, so a quadratic fitted to
+    the top of the profile measures r without the rim's blur.
+    """
+    top = depth_m >= top_fraction * float(depth_m.max())
+    if np.count_nonzero(top) < 6:
+        return 0.0
+    t = across_m[top].astype(float)
+    z = depth_m[top].astype(float)
+    t = t - t.mean()
+    A = np.stack([np.ones_like(t), t, t * t], axis=1)
+    coef, *_ = np.linalg.lstsq(A, z, rcond=None)
+    return float(-0.5 / coef[2]) if coef[2] < 0 else 0.0

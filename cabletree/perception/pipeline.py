@@ -207,7 +207,7 @@ class TactilePipeline:
         est = CableEstimate(y=shape.y, theta=shape.theta, contact_area=shape.area_m2,
                             quality=quality, width=shape.width_m, friction_d=d_m,
                             valid=shape.valid, stamp_s=frame.stamp_s,
-                            depth=shape.mean_depth_m)
+                            depth=shape.mean_depth_m, radius=shape.radius_m)
         return Observation(est, depth, mask, shape, disp, found)
 
     def estimate(self, frame: TactileFrame) -> CableEstimate:

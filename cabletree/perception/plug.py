@@ -1,10 +1,10 @@
 """Feeling the plug: the imprint of something thicker than the cable.
 
 While the gripper slides along the cable the imprint keeps the cable's shape; when the plug's
-housing (thicker than the cable) reaches the pad centre the imprint widens. The width alone also
-grows with the grip force (a cylinder of radius r pressed a depth d leaves a strip of width
-``2 sqrt(2 r d)``), so the detector watches the imprint's radius of curvature,
-``width**2 / (8 depth)``, which depends on the body's thickness and hardly on the force.
+housing (thicker than the cable) reaches the pad centre the imprint changes. Its width alone
+also grows with the grip force (a cylinder of radius r pressed a depth d leaves a strip of
+width ``2 sqrt(2 r d)``), so the detector watches the imprint's radius of curvature across its
+axis (:attr:`CableEstimate.radius`), which is the pressed body's radius whatever the force.
 It learns the cable's baseline from the first good frames, follows it slowly while nothing is
 detected, and reports the plug once the radius stays above the baseline by both a ratio and a
 margin for a few frames in a row.
@@ -23,13 +23,16 @@ __all__ = ["PlugDetector", "PlugParams", "imprint_radius"]
 
 
 def imprint_radius(estimate: CableEstimate) -> float:
-    """Radius of curvature of the pressed body seen in an estimate, metres (0 if unknown).
+    """Radius of the pressed body seen in an estimate, metres (0 if unknown).
 
-    For a parabolic indentation profile cut at a fixed fraction of its depth, the measured
-    width and mean depth give the true radius times a constant, so only ratios of this value
-    are meaningful.
+    The fitted profile curvature when perception measured it, else ``width**2 / (8 depth)``
+    (a parabolic profile; biased upward at light loads by the rim's blur).
     """
-    if not estimate.valid or estimate.depth <= 0.0:
+    if not estimate.valid:
+        return 0.0
+    if estimate.radius > 0.0:
+        return estimate.radius
+    if estimate.depth <= 0.0:
         return 0.0
     return estimate.width ** 2 / (8.0 * estimate.depth)
 
@@ -40,15 +43,17 @@ class PlugParams:
 
     Args:
         ratio: the imprint radius must exceed the baseline times this ...
-        margin_m: ... and the baseline plus this.
+        margin_m: ... and the baseline plus this. The defaults suit a 3.5 mm plug's housing
+            (6 mm) on a 2.2 mm cable: over 0.3-3 N the simulated cable reads 0.86-1.5 mm,
+            the housing 2.7-7 mm.
         baseline_frames: good frames that set the initial baseline (their median).
         confirm_frames: consecutive frames above the threshold needed (one noisy frame is not
             a plug).
         follow: weight of a new frame below the threshold in the running baseline.
     """
 
-    ratio: float = 1.5
-    margin_m: float = 0.5e-3
+    ratio: float = 1.6
+    margin_m: float = 0.8e-3
     baseline_frames: int = 8
     confirm_frames: int = 2
     follow: float = 0.05
