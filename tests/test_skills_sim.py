@@ -1,0 +1,109 @@
+"""Skills against the simulator: following, regrasping, the plug geometry."""
+
+from __future__ import annotations
+
+import ast
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from cabletree.backends.base import Rate
+from cabletree.cables import load_cable
+from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
+from cabletree.skills.plug import HOVER_M, tip_target
+from cabletree.types import Pose
+
+SKILLS = Path(__file__).resolve().parent.parent / "cabletree" / "skills"
+
+
+def test_skills_import_neither_py_trees_nor_the_simulator():
+    """Skills see the robot only through the backend contract."""
+    for path in SKILLS.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+        for name in names:
+            assert not name.startswith(("py_trees", "pybullet", "cabletree.backends.pybullet")), \
+                f"{path.name} imports {name}"
+
+
+@pytest.mark.parametrize("theta_deg", [-20.0, 0.0, 15.0])
+@pytest.mark.parametrize("y_mm", [-1.5, 0.0, 2.0])
+def test_tip_target_puts_the_pin_tip_over_the_bore_pointing_down(theta_deg, y_mm):
+    jack = Pose(0.3, -0.15, 0.15)
+    theta, y, dist = math.radians(theta_deg), y_mm * 1e-3, 0.035
+    target = tip_target(jack, y, theta, dist)
+    rot = Rotation.from_rotvec([target.rx, target.ry, target.rz])
+    axis_local = np.array([math.cos(theta), math.sin(theta), 0.0])
+    tip = target.position + rot.apply(np.array([0.0, y, 0.0]) + dist * axis_local)
+    np.testing.assert_allclose(tip, [0.3, -0.15, 0.15 + HOVER_M], atol=1e-12)
+    np.testing.assert_allclose(rot.apply(axis_local), [0, 0, -1], atol=1e-12)
+
+
+def _context(cable: str, seed: int, controller: str = "p"):
+    from cabletree.backends.pybullet import SimBackend
+
+    spec = load_cable(cable)
+    backend = SimBackend(spec, seed=seed)
+    return backend, RobotContext(backend, RunConfig(controller=controller, cable=spec, seed=seed))
+
+
+def _run(backend, skill, max_s: float) -> SkillStatus:
+    rate = Rate(backend.clock, 125.0)
+    t0 = backend.clock.now()
+    while backend.clock.now() - t0 < max_s:
+        status = skill.step()
+        if status != SkillStatus.RUNNING:
+            return status
+        rate.sleep()
+    return SkillStatus.RUNNING
+
+
+def test_follow_slides_along_the_cable_on_perception_alone():
+    backend, ctx = _context("usb_nylon", seed=2)
+    with backend:
+        grasp = ctx.skill("gripper.moving")
+        grasp.start_grasp(300.0)
+        assert _run(backend, grasp, 2.0) == SkillStatus.SUCCESS
+        follow = ctx.skill("follow")
+        follow.start(speed_m_s=0.025)
+        x0 = backend.arm.tcp_pose().x
+        assert _run(backend, follow, 3.0) == SkillStatus.RUNNING
+        travelled = backend.arm.tcp_pose().x - x0
+        assert 0.05 < travelled < 0.08  # ~3 s at 0.025 m/s after the ramp
+        assert ctx.stats.follow_distance_m == pytest.approx(travelled, abs=2e-3)
+        assert backend.truth.held()
+        assert backend.truth.followed_length_m() > 0.04  # the cable slid, not dragged
+        est, true = follow.reader.latest, backend.truth.cable_state()
+        assert est.valid and abs(est.y - true.y) < 0.5e-3
+        assert not follow.about_to_fall()
+
+
+def test_regrasp_hands_the_cable_to_the_fixed_gripper_and_grips_again():
+    backend, ctx = _context("usb_nylon", seed=2)
+    with backend:
+        grasp = ctx.skill("gripper.moving")
+        grasp.start_grasp(300.0)
+        assert _run(backend, grasp, 2.0) == SkillStatus.SUCCESS
+        follow = ctx.skill("follow")
+        follow.start(speed_m_s=0.025)
+        _run(backend, follow, 3.0)
+        assert backend.truth.held()
+        slid_before = backend.truth.followed_length_m()
+        regrasp = ctx.skill("regrasp")
+        regrasp.start("regular")
+        status = _run(backend, regrasp, 15.0)
+        assert status == SkillStatus.SUCCESS, regrasp.message
+        tcp = backend.arm.tcp_pose()
+        fixed = backend.landmarks()["fixed_gripper"]
+        assert tcp.x - fixed.x == pytest.approx(0.04, abs=2e-3)
+        assert backend.truth.held()
+        assert backend.fixed_gripper.width() < 2 * ctx.config.cable.diameter_m
+        # nothing slid through the moving gripper while it carried the cable back
+        assert backend.truth.followed_length_m() == pytest.approx(slid_before, abs=5e-3)
+        # asking again without progress is refused instead of looping
+        regrasp.start("emergency")
+        assert regrasp.step() == SkillStatus.FAILURE and "refused" in regrasp.message
