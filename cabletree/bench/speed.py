@@ -11,6 +11,7 @@ rendering time) by appending a function returning a dict of its figures.
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 from collections.abc import Callable
 
@@ -27,23 +28,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="episode length in sim seconds (default 40)")
     parser.add_argument("--speed", type=float, default=0.025,
                         help="following speed, m/s (default 0.025)")
+    parser.add_argument("--time-step", type=float, default=1e-3,
+                        help="physics step, s (default 0.001)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="run the physics episode N times, report the median (default 1)")
     parser.add_argument("--no-tactile", action="store_true",
                         help="skip the tactile rendering time and the episode with sensors")
 
 
-def measure_physics(args: argparse.Namespace) -> dict:
-    """The following episode without tactile sensors: RTF and steps/s."""
+def _physics_episode(args: argparse.Namespace) -> dict:
     from cabletree.backends.base import Rate
     from cabletree.backends.pybullet import SimBackend
+    from cabletree.backends.pybullet.world import PhysicsOptions
 
-    with SimBackend(args.cable, seed=args.seed, tactile=False, randomise=False) as sim:
+    physics = PhysicsOptions(time_step_s=args.time_step)
+    with SimBackend(args.cable, seed=args.seed, tactile=False, randomise=False,
+                    physics=physics) as sim:
         arm, clock, truth = sim.arm, sim.clock, sim.truth
         rate = Rate(clock, 125.0)
         x0 = arm.tcp_pose().x
         steps0 = sim.world.steps
         max_stretch = 0.0
         normal = []
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         sampling = 0.0
         tick = 0
         while clock.now() < args.duration:
@@ -57,12 +64,15 @@ def measure_physics(args: argparse.Namespace) -> dict:
                 normal.append(truth.normal_force_n("moving"))
                 sampling += time.perf_counter() - t
         wall = time.perf_counter() - wall0 - sampling
+        cpu = time.process_time() - cpu0 - sampling
         steps = sim.world.steps - steps0
         return {
             "cable": sim.cable.name,
             "sim_time_s": clock.now(),
             "wall_time_s": wall,
+            "cpu_time_s": cpu,
             "real_time_factor": clock.now() / wall,
+            "real_time_factor_cpu": clock.now() / cpu,
             "steps_per_s": steps / wall,
             "time_step_s": sim.world.dt,
             "segments": sim.rope.n_segments,
@@ -70,6 +80,20 @@ def measure_physics(args: argparse.Namespace) -> dict:
             "mean_normal_force_n": sum(normal) / max(len(normal), 1),
             "followed_fraction": truth.followed_fraction(),
         }
+
+
+def measure_physics(args: argparse.Namespace) -> dict:
+    """The following episode without tactile sensors: RTF and steps/s (median of repeats).
+
+    ``real_time_factor`` is sim time over wall time; ``real_time_factor_cpu`` over the
+    process's CPU time, which a shared machine disturbs less.
+    """
+    runs = [_physics_episode(args) for _ in range(max(1, args.repeats))]
+    runs.sort(key=lambda r: r["real_time_factor"])
+    result = dict(runs[len(runs) // 2])
+    result["real_time_factor_runs"] = [r["real_time_factor"] for r in runs]
+    result["real_time_factor_cpu"] = statistics.median(r["real_time_factor_cpu"] for r in runs)
+    return result
 
 
 def measure_tactile(args: argparse.Namespace) -> dict:
@@ -138,7 +162,8 @@ def summarise(result: dict) -> str:
     lines = [
         f"cable {result['cable']}: {result['sim_time_s']:.1f} s simulated in "
         f"{result['wall_time_s']:.1f} s wall",
-        f"real-time factor {result['real_time_factor']:.2f}, "
+        f"real-time factor {result['real_time_factor']:.2f} (wall), "
+        f"{result['real_time_factor_cpu']:.2f} (CPU time), "
         f"{result['steps_per_s']:.0f} physics steps/s ({result['time_step_s'] * 1e3:.1f} ms "
         f"steps, {result['segments']} capsules)",
         f"largest chain stretch {result['max_chain_stretch'] * 100:.2e} %, mean grip normal "

@@ -28,6 +28,7 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from cabletree.backends.base import Gripper, GripperLimits
+from cabletree.backends.pybullet.rope import FIXTURE_GROUP
 from cabletree.types import Pose, SensorGeometry
 
 __all__ = [
@@ -219,6 +220,8 @@ class MovingGripperBody:
             linkParentIndices=parents, linkJointTypes=types, linkJointAxis=axes,
             physicsClientId=client)
         for j in (self.UPPER, self.LOWER):
+            p.setCollisionFilterGroupMask(self.body, j, FIXTURE_GROUP, -1,
+                                          physicsClientId=client)
             p.changeDynamics(self.body, j, lateralFriction=1.0,
                              contactStiffness=servo.pad_stiffness_n_per_m,
                              contactDamping=servo.pad_damping, physicsClientId=client)

@@ -17,6 +17,7 @@ import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation
 
+from cabletree.backends.pybullet.rope import FIXTURE_GROUP
 from cabletree.types import Pose
 
 __all__ = ["Jack", "JackOptions"]
@@ -74,6 +75,7 @@ class Jack:
                                       baseOrientation=rot.as_quat().tolist(),
                                       physicsClientId=client)
         p.changeDynamics(self.body, -1, lateralFriction=0.3, physicsClientId=client)
+        p.setCollisionFilterGroupMask(self.body, -1, FIXTURE_GROUP, -1, physicsClientId=client)
 
     def _boxes(self):
         o = self.options

@@ -6,12 +6,14 @@ under the grip's friction. This model keeps the capsules but joins them in *redu
 coordinates*: one PyBullet multibody whose links are the capsules, each joined to the previous
 one by a universal joint (two revolute joints, pitch then yaw, about the node between them).
 Links cannot separate, so the chain is inextensible by construction (the stretch the ground
-truth reports is the numerical residue, ~1e-15), and the solver only has to work on contacts.
+truth reports is ~2e-6, the float32 precision of link states), and the solver only works on
+contacts.
 Cable torsion is not modelled (a round cable's twist does not change its imprint).
 
 Bending: a spring torque ``-k (q - q_rest) - c dq`` on every joint with ``k = EI / segment``
 (a discrete elastica), computed by PyBullet's explicit ``PD_CONTROL`` motor every physics step
-(measured identical to the same law applied from Python, at no Python cost per step). ``q_rest`` carries the cable's natural (plastic) curvature:
+(measured identical to the same law applied from Python, at no Python cost per step).
+``q_rest`` carries the cable's natural (plastic) curvature:
 seeded random curvature and twist of the rest shape is what makes an open-loop slide lose the
 cable. The capsules' rotational inertia is scaled up (x ``inertia_scale``) so the explicit
 springs stay stable at a 1 ms step for the stiffest preset.
@@ -35,7 +37,12 @@ from scipy.spatial.transform import Rotation
 
 from cabletree.cables import CableSpec
 
-__all__ = ["Rope", "RopeOptions"]
+__all__ = ["FIXTURE_GROUP", "ROPE_GROUP", "Rope", "RopeOptions"]
+
+ROPE_GROUP = 1
+"""Collision group of the cable's links."""
+FIXTURE_GROUP = 2
+"""Collision group of what the cable can touch (pads, jack)."""
 
 _Y_TO_X = p.getQuaternionFromEuler([0.0, math.pi / 2.0, 0.0])  # capsule axis z -> x
 
@@ -149,6 +156,11 @@ class Rope:
         self.plug_link = nl - 1 if self.has_plug else None
         p.setJointMotorControlArray(self.body, self.joints, p.VELOCITY_CONTROL,
                                     forces=[0.0] * nl, physicsClientId=c)
+        # the cable touches only the gripper pads and the jack (no self-contact: it would
+        # cost broadphase pairs between every pair of neighbouring capsules)
+        for link in [-1, *range(nl)]:
+            p.setCollisionFilterGroupMask(self.body, link, ROPE_GROUP, FIXTURE_GROUP,
+                                          physicsClientId=c)
         i_axial = m * r * r / 2.0 * self.inertia_scale
         i_trans = m * (seg * seg / 12.0 + r * r / 4.0) * self.inertia_scale
         mu = self.spec.friction

@@ -140,11 +140,21 @@ class GroundTruth:
                                           physicsClientId=c))
 
     def arc_at_moving_gripper(self) -> tuple[float, bool]:
-        """Arc length of the cable point nearest the moving pad centre, and whether held."""
-        s, pts, _ = self._axis_samples(0.002)
-        local = self._to_pad(pts, "moving")
-        k = int(np.argmin(np.sum(local[:, :2] ** 2, axis=1) + 4.0 * local[:, 2] ** 2))
-        return float(s[k]), self.held()
+        """Arc length of the cable point nearest the moving pad centre, and whether held.
+
+        Projects the pad centre on the straight capsules (no spline: this runs at
+        :data:`SAMPLE_RATE_HZ` during every episode).
+        """
+        rope = self.scene.rope
+        nodes, _ = rope.link_frames()
+        centre = self.scene.moving_body.tcp_state()[0]
+        a, b = nodes[:-1], nodes[1:]
+        ab = b - a
+        t = np.clip(np.einsum("ij,ij->i", centre - a, ab) / np.einsum("ij,ij->i", ab, ab),
+                    0.0, 1.0)
+        d = np.sum((a + ab * t[:, None] - centre) ** 2, axis=1)
+        k = int(np.argmin(d))
+        return float((k + t[k]) * rope.segment_m), self.held()
 
     def cable_state(self) -> CableState:
         """True ``[y, theta, alpha]`` (DESIGN §3, docs/frames.md)."""
