@@ -91,3 +91,14 @@ def test_no_detection_before_a_baseline():
     for _ in range(7):
         assert not det.update(_estimate(3.0e-3, 1.0, rng))
     assert det.threshold_m() == math.inf
+
+
+def test_a_frame_without_a_radius_breaks_the_run():
+    rng = np.random.default_rng(6)
+    det = PlugDetector(PlugParams(confirm_frames=2))
+    for _ in range(20):
+        det.update(_estimate(1.1e-3, 1.0, rng))
+    assert not det.update(_estimate(3.0e-3, 1.0, rng))
+    assert not det.update(CableEstimate(valid=True, quality=1.0))  # nothing at the centre
+    assert not det.update(_estimate(3.0e-3, 1.0, rng))
+    assert det.update(_estimate(3.0e-3, 1.0, rng))

@@ -34,8 +34,8 @@ class ContactParams:
             pose within ~0.1 mm and 1 deg, e.g. a cable that leaves the pad plane after a few
             millimetres; smaller regions are specks.
         width_bin_m: length of the slices along the axis in which the width is measured.
-        centre_window_m: the width is the median over the slices within this distance (along
-            the axis) of the axis point nearest the pad centre.
+        centre_window_m: the width is the median over slices of the band of the pad within
+            this distance of its centre line x = 0.
         top_fraction: the profile's curvature is fitted where it is deeper than this fraction
             of its deepest point.
     """
@@ -59,8 +59,8 @@ class ContactShape:
         theta: axis angle to sensor X, radians in ``(-pi/2, pi/2]``.
         centroid_m: ``(x, y)`` centroid of the region, metres.
         area_m2: region area.
-        width_m: extent across the axis near the pad centre (median over slices); 0 when the
-            region does not reach the pad centre's slices.
+        width_m: extent across the axis in the band around the pad's centre line x = 0 (median
+            over slices); 0 when the region does not reach the band.
         max_depth_m: deepest indentation in the region.
         mean_depth_m: mean indentation over the slices the width is measured in.
         radius_m: radius of curvature of the depth profile across the axis in those slices
@@ -170,22 +170,26 @@ def measure_contact(depth_m: np.ndarray, step_m: float,
         c, s = math.cos(theta), math.sin(theta)
     # where the axis crosses x = 0; |theta| near pi/2 has no such crossing, keep the centroid
     y0 = cy - cx * s / c if abs(c) > 1e-3 else cy
-    # width and depth in slices across the axis around the point nearest the pad centre: that
-    # is what lies between the fingers, and it changes when the plug housing gets there
+    # Width, depth and profile radius in the band |x| < centre_window_m across the pad: what
+    # lies between the fingers at the TCP, which changes when the plug housing gets there.
+    # Slices of the band along x; a strip of width W at angle theta fills W * bin / cos(theta)
+    # of a slice.
     half = params.centre_window_m
     nb = max(round(2.0 * half / bin_m), 1)
-    at_centre = (x - cx) * c + (y - cy) * s + (cx * c + cy * s) + half
-    near = (at_centre >= 0.0) & (at_centre < nb * bin_m)
+    at_band = x + half
+    near = (at_band >= 0.0) & (at_band < nb * bin_m)
     width = 0.0
     mean_depth = 0.0
     radius = 0.0
     if near.any():
-        slice_counts = np.bincount((at_centre[near] * (1.0 / bin_m)).astype(np.int64),
+        slice_counts = np.bincount((at_band[near] * (1.0 / bin_m)).astype(np.int64),
                                    minlength=nb)[:nb]
-        width = float(np.median(slice_counts)) * step_m * step_m / bin_m
+        width = float(np.median(slice_counts)) * step_m * step_m / bin_m * abs(c)
         z = depth_m[rows[near], cols[near]]
         mean_depth = float(z.mean())
-        radius = _profile_radius(((y - cy) * c - (x - cx) * s)[near], z, params.top_fraction)
+        if width > 0.0:  # the body fills most of the band, its profile means something
+            radius = _profile_radius(((y - cy) * c - (x - cx) * s)[near], z,
+                                     params.top_fraction)
     inside = depth_m[rows, cols]
     return ContactShape(y=y0, theta=theta, centroid_m=(cx, cy), area_m2=n * step_m * step_m,
                         width_m=width, max_depth_m=float(inside.max()),

@@ -97,6 +97,7 @@ class PlugDetector:
             return self.detected
         r = imprint_radius(estimate)
         if r <= 0.0:
+            self._run = 0  # nothing measurable at the pad centre breaks a run of wide frames
             return False
         if self.baseline_m is None:
             self._first.append(r)
