@@ -122,15 +122,44 @@ def truth_metrics(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
     return out
 
 
+def _estimate_record(est: Any) -> dict[str, Any]:
+    return {"y": est.y, "theta": est.theta, "area": est.contact_area, "quality": est.quality,
+            "width": est.width, "d": est.friction_d, "valid": est.valid, "stamp": est.stamp_s}
+
+
 def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
                  t: float) -> dict[str, Any]:
+    """One run-log record: what the robot sensed and commanded this tick, the tree's state,
+    and (sim only, for replay and metrics) the ground truth."""
     backend = context.backend
     tip = tree.tip()
     record: dict[str, Any] = {"t": t, "status": tree.root.status.value,
                               "tip": tip.name if tip is not None else ""}
-    if backend is not None:
-        record["tcp"] = backend.arm.tcp_pose().to_array()
-        record["moving_width_m"] = backend.moving_gripper.width()
+    if backend is None:
+        return record
+    record["tcp"] = backend.arm.tcp_pose().to_array()
+    record["cmd"] = backend.arm.tcp_velocity()
+    record["moving_width_m"] = backend.moving_gripper.width()
+    record["moving_target_m"] = backend.moving_gripper.last_target_m
+    record["fixed_width_m"] = backend.fixed_gripper.width()
+    for name in ("moving", "fixed"):
+        reader = context.existing(f"tactile.{name}")
+        if reader is not None and reader.latest_seq is not None:
+            record[f"est_{name}"] = _estimate_record(reader.latest)
+            record[f"seq_{name}"] = reader.latest_seq
+    follow = context.existing("follow")
+    if follow is not None:
+        record["state"] = follow.state
+        record["d_target"] = follow.grip.target_m
+        record["about_to_fall"] = follow.about_to_fall()
+    stats = context.stats
+    record["regrasps"] = stats.regrasps
+    record["emergency_regrasps"] = stats.emergency_regrasps
+    truth = getattr(backend, "truth", None)
+    if truth is not None:
+        st = truth.cable_state()
+        record["truth"] = {"y": st.y, "theta": st.theta, "alpha": st.alpha,
+                           "followed_m": truth.followed_length_m(), "held": truth.held()}
     return record
 
 

@@ -1,6 +1,6 @@
 """``cabletree bench SUITE``: experiments and measurements (DESIGN §10, §11).
 
-A suite is a module listed in :data:`SUITES` that provides:
+A suite is a module (or a ``module:object``) listed in :data:`SUITES` that provides:
 
 - ``HELP``: one line for ``--help``;
 - ``configure(parser)``: adds the suite's own options (the common ones are already there);
@@ -21,13 +21,21 @@ from types import ModuleType
 __all__ = ["SUITES", "add_common_options", "add_parser", "load_suite"]
 
 SUITES: dict[str, str] = {"perception": "cabletree.bench.perception",
-                          "speed": "cabletree.bench.speed"}
+                          "speed": "cabletree.bench.speed",
+                          "controllers": "cabletree.bench.paper:CONTROLLERS",
+                          "velocities": "cabletree.bench.paper:VELOCITIES",
+                          "cables": "cabletree.bench.paper:CABLES",
+                          "insertion": "cabletree.bench.paper:INSERTION",
+                          "faults": "cabletree.bench.paper:FAULTS",
+                          "all": "cabletree.bench.paper:ALL"}
 """Suite name -> module implementing it."""
 
 
 def load_suite(name: str) -> ModuleType:
-    """The module of a registered suite."""
-    return importlib.import_module(SUITES[name])
+    """The module (or ``module:object``) implementing a registered suite."""
+    module, _, attr = SUITES[name].partition(":")
+    loaded = importlib.import_module(module)
+    return getattr(loaded, attr) if attr else loaded
 
 
 def add_common_options(parser: argparse.ArgumentParser) -> None:

@@ -129,6 +129,8 @@ def _record(trial: Trial, result: Mapping[str, Any]) -> dict[str, Any]:
     rec["seed"] = trial.seed
     for k in CONDITION_KEYS:
         rec.setdefault(k, trial.condition.get(k))
+    for k, v in trial.condition.items():
+        rec.setdefault(k, v)
     return rec
 
 
@@ -319,8 +321,8 @@ def aggregate(records: Iterable[Mapping[str, Any]],
     for ident, recs in groups.items():
         row: dict[str, Any] = dict(zip(by, ident, strict=True))
         row["trials"] = len(recs)
-        row["errors"] = sum(1 for r in recs if r.get("status") == "ERROR")
-        norm = [_normalised(r) for r in recs if r.get("status") != "ERROR"]
+        row["errors"] = sum(1 for r in recs if str(r.get("status")).lower() == "error")
+        norm = [_normalised(r) for r in recs if str(r.get("status")).lower() != "error"]
         for m in METRICS:
             vals = [n[m] for n in norm if m in n]
             if vals:

@@ -173,6 +173,10 @@ class RobotContext:
             self._skills[name] = SKILL_FACTORIES[name](self)
         return self._skills[name]
 
+    def existing(self, name: str) -> Any | None:
+        """The skill of that name if this run has created it, else None (never creates)."""
+        return self._skills.get(name)
+
     def stop_all(self) -> None:
         """Stop every skill created so far (the runner calls this when a run ends)."""
         for skill in self._skills.values():

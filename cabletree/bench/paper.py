@@ -1,0 +1,216 @@
+"""The paper's experiments as benchmark suites (DESIGN §11; She et al. 2020, §V-VI).
+
+=============  ==============================================================================
+suite          conditions (each run ``--trials`` times with seeds from its identity)
+=============  ==============================================================================
+controllers    open-loop, open-loop-regrasp, p, lqr on usb_nylon at 0.025 m/s
+velocities     lqr on usb_nylon at 0.025, 0.045, 0.065 and 0.085 m/s
+cables         lqr at 0.025 m/s on the five paper cables
+insertion      the headphone demo (lqr) with a seeded jack pose error, per jack clearance
+faults         lqr on usb_nylon under tactile frame drops, latency, extra noise, and both
+all            controllers, velocities, cables and insertion, one report
+=============  ==============================================================================
+
+Outputs in ``--out DIR``: ``trials/`` (one JSON per finished trial: reruns skip them),
+``results.json``, ``report.md`` (mean ± std per condition, the command line, versions) and
+PNG plots (the paper's three normalised metrics as grouped bars; top views of the gripper's
+paths). ``--report FILE`` also writes the report there (e.g. ``docs/results.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cabletree.bench.experiments import (
+    Trial,
+    aggregate,
+    plot_metrics,
+    plot_trajectories,
+    run_trials,
+    write_report,
+)
+from cabletree.cables import PAPER_CABLES
+from cabletree.errors import ConfigError
+
+__all__ = ["SUITES", "PaperSuite"]
+
+TRIAL_FN = "cabletree.bench.trials:run_trial"
+
+
+@dataclass
+class PaperSuite:
+    """One experiment: a title, its conditions, and how many trials each gets by default."""
+
+    name: str
+    title: str
+    conditions: list[dict[str, Any]]
+    default_trials: int = 5
+    by: tuple[str, ...] = ("controller", "cable", "speed_m_s")
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def HELP(self) -> str:  # noqa: N802 - the suite protocol's name
+        return f"the paper's experiment: {self.title}"
+
+    def configure(self, parser: argparse.ArgumentParser) -> None:
+        """Options of the suite."""
+        configure_common(parser, self.default_trials)
+
+    def trials(self, n: int) -> list[Trial]:
+        """The trials of this suite."""
+        return [Trial(self.name, c, i) for c in self.conditions for i in range(n)]
+
+    def run(self, args: argparse.Namespace) -> dict[str, Any]:
+        """Run (or resume) the suite; write its outputs."""
+        return run_suites([self], args)
+
+    def summarise(self, result: dict[str, Any]) -> str:
+        """A text table of the aggregates."""
+        return summarise(result)
+
+
+def configure_common(parser: argparse.ArgumentParser, default_trials: int) -> None:
+    """Options shared by the trial-based suites."""
+    parser.add_argument("--trials", type=int, default=default_trials,
+                        help=f"trials per condition (default {default_trials})")
+    parser.add_argument("--jobs", type=int, default=1, help="parallel workers (default 1)")
+    parser.add_argument("--out", default="bench-out", help="results directory "
+                        "(default bench-out; rerunning with the same one resumes)")
+    parser.add_argument("--executor", choices=("local", "dask"), default="local",
+                        help="local processes (default) or a dask.distributed cluster")
+    parser.add_argument("--scheduler", default=None,
+                        help="dask scheduler address (default: start a local cluster)")
+    parser.add_argument("--report", default=None,
+                        help="also write the report to this file (e.g. docs/results.md)")
+    parser.add_argument("--max-time", type=float, default=150.0,
+                        help="sim seconds after which a trial stops (default 150)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, Any]:
+    """Run several suites into one results directory and one report.
+
+    Returns:
+        ``{"trials": [...], "aggregates": [...]}`` (the ``--json`` object).
+    """
+    if args.trials < 1:
+        raise ConfigError(f"--trials must be >= 1, got {args.trials}")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    out = Path(args.out)
+    trials: list[Trial] = []
+    for suite in suites:
+        for t in suite.trials(args.trials):
+            t.condition.setdefault("max_time_s", args.max_time)
+            trials.append(t)
+    records = run_trials(trials, TRIAL_FN, out, jobs=args.jobs, executor=args.executor,
+                         scheduler=args.scheduler, progress=not args.no_progress)
+    aggregates: list[dict[str, Any]] = []
+    images: list[str] = []
+    for suite in suites:
+        recs = [r for r in records if r["suite"] == suite.name]
+        agg = aggregate(recs, by=suite.by)
+        for row in agg:
+            row["suite"] = suite.name
+        aggregates += agg
+        images.append(plot_metrics(out, agg, suite.title, f"{suite.name}_metrics.png").name)
+        traj = plot_trajectories(out, recs, suite.title, f"{suite.name}_trajectories.png")
+        if traj is not None:
+            images.append(traj.name)
+    title = suites[0].title if len(suites) == 1 else "cabletree: the paper's experiments"
+    notes = [n for s in suites for n in s.notes]
+    report = write_report(out, title, aggregates, notes=notes, images=images)
+    if args.report:
+        dest = Path(args.report)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        img_dir = dest.parent / f"{dest.stem}_images"
+        img_dir.mkdir(exist_ok=True)
+        text = report.read_text()
+        for name in images:
+            shutil.copy(out / name, img_dir / name)
+            text = text.replace(f"]({name})", f"]({img_dir.name}/{name})")
+        dest.write_text(text)
+    return {"trials": records, "aggregates": aggregates}
+
+
+def summarise(result: dict[str, Any]) -> str:
+    """Aggregates as a text table."""
+    lines = [f"{'suite':<12} {'controller':<18} {'cable':<17} {'speed':>6} {'n':>3} "
+             f"{'followed':>9} {'dist/rg':>8} {'vel':>6} {'rg':>5} {'erg':>5} {'ins':>5}"]
+
+    def f(row: dict[str, Any], key: str) -> str:
+        v = row.get(key)
+        return "-" if v is None else f"{v:.2f}"
+
+    for r in result["aggregates"]:
+        lines.append(f"{r.get('suite', ''):<12} {r.get('controller', '')!s:<18} "
+                     f"{r.get('cable', '')!s:<17} {r.get('speed_m_s', 0) or 0:>6.3f} "
+                     f"{r['trials']:>3} {f(r, 'followed_fraction'):>9} "
+                     f"{f(r, 'distance_per_regrasp_norm'):>8} {f(r, 'velocity_norm'):>6} "
+                     f"{f(r, 'regrasps'):>5} {f(r, 'emergency_regrasps'):>5} "
+                     f"{f(r, 'inserted'):>5}")
+    return "\n".join(lines)
+
+
+def _follow(controller: str, cable: str = "usb_nylon", speed: float = 0.025) -> dict[str, Any]:
+    return {"tree": "follow_cable.yaml", "controller": controller, "cable": cable,
+            "speed_m_s": speed}
+
+
+SUITES: dict[str, PaperSuite] = {
+    "controllers": PaperSuite(
+        "controllers", "controllers on usb_nylon at 0.025 m/s",
+        [_follow(c) for c in ("open-loop", "open-loop-regrasp", "p", "lqr")]),
+    "velocities": PaperSuite(
+        "velocities", "LQR on usb_nylon at several speeds",
+        [_follow("lqr", speed=v) for v in (0.025, 0.045, 0.065, 0.085)]),
+    "cables": PaperSuite(
+        "cables", "LQR at 0.025 m/s on the paper's cables",
+        [_follow("lqr", cable=c) for c in PAPER_CABLES]),
+    "insertion": PaperSuite(
+        "insertion", "headphone cable: follow, feel the plug, insert",
+        [{"tree": "headphone_insertion.yaml", "controller": "lqr", "cable": "headphone",
+          "speed_m_s": 0.025, "jack_clearance_m": c, "jack_pose_error_m": 5e-4}
+         for c in (1e-4,)],
+        default_trials=20, by=("controller", "cable", "speed_m_s", "jack_clearance_m"),
+        notes=["Insertion: jack calibrated with a seeded 0.5 mm (std) pose error; success is "
+               "the simulator's judgement that the pin is seated."]),
+    "faults": PaperSuite(
+        "faults", "LQR on usb_nylon under tactile faults",
+        [{**_follow("lqr"), "fault": name, "tactile": opts} for name, opts in (
+            ("none", {}), ("10% drops", {"drop_probability": 0.1}),
+            ("50 ms latency", {"latency_s": 0.05}),
+            ("drops + latency", {"drop_probability": 0.1, "latency_s": 0.05}),
+            ("noise sigma 10", {"extra_noise_sigma": 10.0}))],
+        by=("controller", "cable", "speed_m_s", "fault")),
+}
+"""The paper's suites (and the faults suite) by name."""
+
+
+class _AllSuite:
+    """``bench all``: the four experiments of the paper into one results directory."""
+
+    HELP = "the paper's experiments: controllers, velocities, cables and insertion"
+    parts = ("controllers", "velocities", "cables", "insertion")
+
+    def configure(self, parser: argparse.ArgumentParser) -> None:
+        configure_common(parser, 5)
+
+    def run(self, args: argparse.Namespace) -> dict[str, Any]:
+        return run_suites([SUITES[p] for p in self.parts], args)
+
+    def summarise(self, result: dict[str, Any]) -> str:
+        return summarise(result)
+
+
+ALL = _AllSuite()
+
+CONTROLLERS = SUITES["controllers"]
+VELOCITIES = SUITES["velocities"]
+CABLES = SUITES["cables"]
+INSERTION = SUITES["insertion"]
+FAULTS = SUITES["faults"]

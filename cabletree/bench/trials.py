@@ -1,0 +1,98 @@
+"""One benchmark trial: a task tree run on the simulator under one condition.
+
+:func:`run_trial` is the trial function of the paper's suites (``"cabletree.bench.trials:
+run_trial"``): it builds the tree, opens a seeded :class:`SimBackend`, runs the tree like
+``cabletree run`` and returns the ``run --json`` fields plus a decimated top-view trajectory of
+the moving gripper. Metrics come from the simulator's ground truth (benchmarks may read it);
+the robot's skills never do.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+__all__ = ["TREES", "run_trial"]
+
+TREES = Path(__file__).resolve().parent.parent.parent / "trees"
+"""The shipped task trees (next to the package in a source checkout)."""
+
+TRAJECTORY_HZ = 5.0
+"""Samples per second of sim time kept for trajectory plots."""
+
+
+def _tree_path(name: str) -> Path:
+    path = Path(name)
+    if path.exists():
+        return path
+    return TREES / name
+
+
+def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Run one trial.
+
+    Args:
+        condition: ``tree`` (file name in ``trees/`` or a path), ``cable``, ``controller``,
+            ``speed_m_s``, optional ``max_time_s`` (default 150), ``jack_clearance_m``,
+            ``jack_pose_error_m``, ``tactile`` (SimTactileSensor options: ``latency_s``,
+            ``drop_probability``, ``extra_noise_sigma``) and ``log_dir`` (keep the run log).
+        seed: the trial's seed.
+
+    Returns:
+        The ``run --json`` fields and ``trajectory`` (``[[t, x, y], ...]``).
+    """
+    from cabletree.backends.pybullet import SimBackend
+    from cabletree.cables import load_cable
+    from cabletree.runner import run_tree
+    from cabletree.skills.context import RobotContext, RunConfig
+    from cabletree.tree_loader import load_trees
+
+    cable = load_cable(condition.get("cable", "usb_nylon"))
+    config = RunConfig(controller=condition.get("controller", "lqr"),
+                       speed_m_s=float(condition.get("speed_m_s", 0.025)), cable=cable,
+                       seed=seed)
+    trees = load_trees(_tree_path(condition.get("tree", "follow_cable.yaml")))
+    context = RobotContext(None, config)
+    root = trees.build(context, None)
+    log = _TrajectoryLog(condition.get("log_dir"), meta={"condition": condition, "seed": seed})
+    backend = SimBackend(cable, seed=seed,
+                         jack_clearance_m=float(condition.get("jack_clearance_m", 1e-4)),
+                         jack_pose_error_m=float(condition.get("jack_pose_error_m", 0.0)),
+                         tactile_options=condition.get("tactile") or None)
+    with backend:
+        context.backend = backend
+        result = run_tree(root, context, max_time_s=float(condition.get("max_time_s", 150.0)),
+                          log=log, tree_name=trees.main or "")
+    out = result.to_json()
+    out["trajectory"] = log.trajectory
+    out["speed_m_s"] = config.speed_m_s
+    return out
+
+
+class _TrajectoryLog:
+    """A run-log sink that keeps a decimated trajectory, and the full log if asked."""
+
+    def __init__(self, log_dir: str | None, meta: dict[str, Any]):
+        from cabletree.runlog import RunLog
+
+        self.full = RunLog(log_dir, meta=meta) if log_dir else None
+        self.trajectory: list[list[float]] = []
+        self._next_t = 0.0
+
+    def tick(self, record: dict[str, Any]) -> None:
+        if self.full is not None:
+            self.full.tick(record)
+        t = float(record.get("t", 0.0))
+        if t >= self._next_t and "tcp" in record:
+            tcp = record["tcp"]
+            self.trajectory.append([round(t, 3), round(float(tcp[0]), 5),
+                                    round(float(tcp[1]), 6)])
+            self._next_t = t + 1.0 / TRAJECTORY_HZ
+
+    def summary(self, summary: dict[str, Any]) -> None:
+        if self.full is not None:
+            self.full.summary(summary)
+
+    def close(self) -> None:
+        if self.full is not None:
+            self.full.close()

@@ -1,0 +1,67 @@
+"""The paper's suites: conditions, trial plumbing on the real sim, outputs and JSON shape."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import cv2
+
+from cabletree.bench.paper import SUITES, PaperSuite, run_suites, summarise
+from cabletree.cables import PAPER_CABLES
+
+TINY_TREE = """\
+cabletree: 1
+trees:
+  tiny:
+    sequence:
+      memory: true
+      children:
+        - behaviour: GraspCable
+        - behaviour: Wait
+          params: {duration_s: 0.2}
+"""
+
+
+def test_suites_cover_the_papers_conditions():
+    assert [c["controller"] for c in SUITES["controllers"].conditions] == \
+        ["open-loop", "open-loop-regrasp", "p", "lqr"]
+    assert {c["speed_m_s"] for c in SUITES["velocities"].conditions} >= {0.025, 0.045, 0.065}
+    assert [c["cable"] for c in SUITES["cables"].conditions] == list(PAPER_CABLES)
+    assert SUITES["insertion"].default_trials >= 20
+    faults = {c["fault"] for c in SUITES["faults"].conditions}
+    assert {"10% drops", "50 ms latency", "drops + latency"} <= faults
+
+
+def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):
+    tree = tmp_path / "tiny.yaml"
+    tree.write_text(TINY_TREE)
+    suite = PaperSuite("tiny", "a tiny suite", [
+        {"tree": str(tree), "controller": "p", "cable": "usb_nylon", "speed_m_s": 0.025}])
+    args = argparse.Namespace(trials=2, jobs=1, out=str(tmp_path / "out"), executor="local",
+                              scheduler=None, report=str(tmp_path / "docs" / "results.md"),
+                              max_time=5.0, no_progress=True)
+    result = run_suites([suite], args)
+    assert len(result["trials"]) == 2
+    for t in result["trials"]:
+        assert t["status"] == "success" and t["suite"] == "tiny"
+        for key in ("followed_fraction", "regrasps", "emergency_regrasps",
+                    "distance_per_regrasp_m", "mean_speed_m_s", "plug_detected", "inserted",
+                    "sim_time_s", "wall_time_s", "seed", "cable", "controller"):
+            assert key in t
+        assert t["trajectory"] and len(t["trajectory"][0]) == 3
+    assert result["trials"][0]["seed"] != result["trials"][1]["seed"]
+    (agg,) = result["aggregates"]
+    assert agg["trials"] == 2 and agg["controller"] == "p" and agg["cable"] == "usb_nylon"
+    out = tmp_path / "out"
+    saved = json.loads((out / "results.json").read_text())["trials"]
+    assert [t["seed"] for t in saved] == [t["seed"] for t in result["trials"]]
+    assert "Command:" in (out / "report.md").read_text()
+    docs = (tmp_path / "docs" / "results.md").read_text()
+    assert "results_images/tiny_metrics.png" in docs
+    assert cv2.imread(str(tmp_path / "docs" / "results_images" / "tiny_metrics.png")) is not None
+    assert "tiny" in summarise(result)
+    # resuming: nothing runs again, same records
+    again = run_suites([suite], args)
+    assert [t["wall_time_s"] for t in again["trials"]] == \
+        [t["wall_time_s"] for t in result["trials"]]
