@@ -19,7 +19,8 @@ from cabletree.errors import CabletreeError, TreeError
 
 __all__ = ["build_parser", "main"]
 
-COMMAND_MODULES: tuple[str, ...] = ("cabletree.run_cli", "cabletree.control_cli", "cabletree.bench")
+COMMAND_MODULES: tuple[str, ...] = ("cabletree.run_cli", "cabletree.control_cli", "cabletree.bench",
+                                     "cabletree.viz")
 """Modules that add subcommands, in the order ``--help`` lists them."""
 
 

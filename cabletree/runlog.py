@@ -153,12 +153,14 @@ class LogContents:
         ticks: tick records in order.
         summary: the ``summary.json`` mapping, or None for a run that did not finish.
         frames: ``(sensor, seq, path)`` of the kept tactile frames, in order.
+        directory: the log directory.
     """
 
     meta: dict[str, Any]
     ticks: list[dict[str, Any]]
     summary: dict[str, Any] | None
     frames: list[tuple[str, int, Path]] = field(default_factory=list)
+    directory: Path | None = None
 
     @property
     def complete(self) -> bool:
@@ -214,4 +216,4 @@ def read_log(directory: str | Path) -> LogContents:
         sensor, _, seq = f.stem.rpartition("-")
         if seq.isdigit():
             frames.append((sensor, int(seq), f))
-    return LogContents(meta, ticks, summary, frames)
+    return LogContents(meta, ticks, summary, frames, d)

@@ -163,6 +163,28 @@ def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
     return record
 
 
+FRAME_EVERY = 15
+"""Keep every 15th tactile frame (2 Hz at 30 Hz) in a run log, for replay."""
+
+
+def _keep_frames(context: RobotContext, log: Any, kept: dict[str, int]) -> None:
+    """Keep decimated tactile frames and, once, each sensor's calibration in the log."""
+    directory = getattr(log, "directory", None)
+    if directory is None:
+        return
+    for name in ("moving", "fixed"):
+        reader = context.existing(f"tactile.{name}")
+        if reader is None or reader.latest_frame is None:
+            continue
+        calib = directory / f"calibration_{name}.npz"
+        if not calib.exists():
+            reader.pipeline.calibration.save(calib)
+        frame = reader.latest_frame
+        if frame.seq % FRAME_EVERY == 0 and kept.get(name) != frame.seq:
+            log.frame(name, frame.seq, frame.image)
+            kept[name] = frame.seq
+
+
 def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
              max_time_s: float | None = None, log: RunLog | None = None,
              tree_name: str = "") -> RunResult:
@@ -190,6 +212,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     error: str | None = None
     exception: BaseException | None = None
     ticks = 0
+    kept: dict[str, int] = {}
     try:
         tree.setup()
         rate = Rate(clock, config.control_rate_hz)
@@ -198,6 +221,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
             ticks += 1
             if log is not None:
                 log.tick(_tick_record(tree, context, clock.now() - t0))
+                _keep_frames(context, log, kept)
             if root.status == Status.SUCCESS:
                 status = "success"
                 break

@@ -22,7 +22,7 @@ from cabletree.perception.calibration import Calibration, calibrate
 from cabletree.perception.pipeline import TactilePipeline
 from cabletree.perception.plug import PlugDetector
 from cabletree.skills.context import register_skill
-from cabletree.types import CableEstimate
+from cabletree.types import CableEstimate, TactileFrame
 
 if TYPE_CHECKING:
     from cabletree.backends.base import TactileSensor
@@ -78,6 +78,7 @@ class TactileReader:
         self.plug = PlugDetector()
         self.latest = CableEstimate()
         self.latest_seq: int | None = None
+        self.latest_frame: TactileFrame | None = None
         self.invalid_run = 0
         self.frames = 0
 
@@ -99,6 +100,7 @@ class TactileReader:
         if frame.seq < 0 or frame.seq == self.latest_seq:
             return None
         self.latest_seq = frame.seq
+        self.latest_frame = frame
         est = self.pipeline.estimate(frame)
         self.latest = est
         self.frames += 1
