@@ -40,13 +40,20 @@ class GripConfig:
         d_boost_m: G, how far the target rises when the imprint stays poor (L -> 1), metres.
         max_speed_m_s: the opening velocity is clamped to +- this.
         rate_hz: the rate :meth:`GripController.update` is called at (the paper: 60 Hz).
+
+    Defaults, tuned in the simulator on usb_nylon: perception's D there is about 0.19 mm per
+    newton of friction on the pad, and the sim servo adds about 1 N of squeeze per mm of
+    width target, so D moves about 0.11 mm per mm of opening; Kp = 10 /s makes the D loop's
+    time constant about 1 s. D_base = 0.12 mm is the friction the sim's initial grasp gives
+    (about 0.65 N of sliding friction, five times the hanging weight); the leak 0.95 per
+    60 Hz cycle is a 0.33 s time constant.
     """
 
-    kp_per_s: float = 2.0
-    kd_per_s: float = 1.0
+    kp_per_s: float = 10.0
+    kd_per_s: float = 5.0
     leak: float = 0.95
-    d_base_m: float = 0.15e-3
-    d_boost_m: float = 0.15e-3
+    d_base_m: float = 0.12e-3
+    d_boost_m: float = 0.10e-3
     max_speed_m_s: float = 0.005
     rate_hz: float = 60.0
 
