@@ -39,6 +39,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="stop after this much backend time (default: 600 s)")
     p.add_argument("--log", metavar="DIR", help="write a run log (ticks + summary) to DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--verbose", action="store_true",
+                   help="print the tree's status (ascii snapshot) once a second of backend time")
+    p.add_argument("--record", metavar="FILE.mp4",
+                   help="record a video of the scene beside both tactile images (sim)")
+    faults = p.add_argument_group("sim faults and set-up")
+    faults.add_argument("--tactile-drop", type=float, default=0.0, metavar="P",
+                        help="probability that a tactile frame is lost (default 0)")
+    faults.add_argument("--tactile-latency", type=float, default=0.0, metavar="S",
+                        help="extra tactile latency, seconds (default 0)")
+    faults.add_argument("--tactile-noise", type=float, default=0.0, metavar="SIGMA",
+                        help="extra image noise, grey levels (default 0)")
+    faults.add_argument("--jack-clearance", type=float, default=1e-4, metavar="M",
+                        help="radial clearance of the jack's bore (default 0.0001)")
+    faults.add_argument("--jack-error", type=float, default=0.0, metavar="M",
+                        help="std. dev. of the seeded jack pose error (default 0)")
     p.set_defaults(func=_run)
 
     p = subparsers.add_parser(
@@ -173,10 +188,27 @@ def _run(args: argparse.Namespace) -> int:
                                      "seed": args.seed, "controller": args.controller,
                                      "speed_m_s": args.speed, "backend": args.backend,
                                      "argv": sys.argv[1:]})
+    sim_options = _sim_options(args)
+    observers = []
+    if args.verbose:
+        from cabletree.viz import StatusPrinter
+
+        observers.append(StatusPrinter())
     with open_backend(args.backend, cable=cable, seed=args.seed, gui=args.gui,
-                      hardware=args.hardware) as backend:
+                      hardware=args.hardware, sim_options=sim_options) as backend:
         context.backend = backend
-        result = run_tree(root, context, max_time_s=args.max_time, log=log, tree_name=name)
+        if args.record:
+            from cabletree.viz import VideoRecorder
+
+            observers.append(VideoRecorder(args.record, context))
+        try:
+            result = run_tree(root, context, max_time_s=args.max_time, log=log, tree_name=name,
+                              observers=observers)
+        finally:
+            for observer in observers:
+                close = getattr(observer, "close", None)
+                if close is not None:
+                    close()
     if log is not None:
         log.close()
     if result.exception is not None and not isinstance(result.exception, CabletreeError):
@@ -188,6 +220,25 @@ def _run(args: argparse.Namespace) -> int:
     if result.exception is not None:
         raise result.exception  # a user-level error (safety stop, hardware): exit 2
     return {"success": 0, "interrupted": 130}.get(result.status, 1)
+
+
+def _sim_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The sim's fault and set-up options from the command line (validated)."""
+    from cabletree.errors import ConfigError
+
+    checks = (("--tactile-drop", args.tactile_drop, 0.0, 1.0),
+              ("--tactile-latency", args.tactile_latency, 0.0, 5.0),
+              ("--tactile-noise", args.tactile_noise, 0.0, 100.0),
+              ("--jack-clearance", args.jack_clearance, 0.0, 0.01),
+              ("--jack-error", args.jack_error, 0.0, 0.05))
+    for flag, value, lo, hi in checks:
+        if not (lo <= value <= hi):
+            raise ConfigError(f"{flag} must be in [{lo:g}, {hi:g}], got {value:g}")
+    tactile = {k: v for k, v in (("drop_probability", args.tactile_drop),
+                                 ("latency_s", args.tactile_latency),
+                                 ("extra_noise_sigma", args.tactile_noise)) if v}
+    return {"tactile_options": tactile or None, "jack_clearance_m": args.jack_clearance,
+            "jack_pose_error_m": args.jack_error}
 
 
 def _print_summary(result: Any) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -187,7 +188,9 @@ def _keep_frames(context: RobotContext, log: Any, kept: dict[str, int]) -> None:
 
 def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
              max_time_s: float | None = None, log: RunLog | None = None,
-             tree_name: str = "") -> RunResult:
+             tree_name: str = "",
+             observers: Sequence[Callable[[Any, RobotContext, float], None]] = ()
+             ) -> RunResult:
     """Tick a tree at ``context.config.control_rate_hz`` on the backend clock until it ends.
 
     Args:
@@ -196,6 +199,8 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
         max_time_s: stop with status ``"timeout"`` after this much backend time (None: never).
         log: a run log receiving one record per tick and the summary.
         tree_name: the tree's name for the summary.
+        observers: called after every tick as ``observer(tree, context, t)`` (status
+            printing, video recording); they only look.
 
     Returns:
         The run's result. The backend is in its safe state (arm stopped, grippers holding).
@@ -222,6 +227,8 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
             if log is not None:
                 log.tick(_tick_record(tree, context, clock.now() - t0))
                 _keep_frames(context, log, kept)
+            for observer in observers:
+                observer(tree, context, clock.now() - t0)
             if root.status == Status.SUCCESS:
                 status = "success"
                 break

@@ -234,3 +234,97 @@ def _run(args: argparse.Namespace) -> int:
     if not figures:
         print("the log holds nothing to draw yet")
     return 0
+
+
+class StatusPrinter:
+    """A run observer printing the tree's ascii snapshot once per second of backend time.
+
+    Args:
+        period_s: backend time between snapshots.
+        stream: where to print (default: standard error, so ``--json`` output stays clean).
+    """
+
+    def __init__(self, period_s: float = 1.0, stream: Any = None):
+        import sys
+
+        self.period_s = period_s
+        self.stream = stream if stream is not None else sys.stderr
+        self._next = 0.0
+
+    def __call__(self, tree: Any, context: Any, t: float) -> None:
+        if t + 1e-9 < self._next:
+            return
+        import py_trees
+
+        self._next = t + self.period_s
+        text = py_trees.display.ascii_tree(tree.root, show_status=True)
+        print(f"--- t = {t:6.2f} s ---\n{text}", file=self.stream, flush=True)
+
+
+class VideoRecorder:
+    """A run observer writing a video: the sim scene beside both tactile images.
+
+    Args:
+        path: the ``.mp4`` file.
+        context: the run's robot context.
+        fps: frames per second of backend time.
+    """
+
+    def __init__(self, path: str | Path, context: Any, fps: float = 10.0):
+        import cv2
+
+        self.path = Path(path)
+        self.context = context
+        self.period_s = 1.0 / fps
+        self._next = 0.0
+        self.frames = 0
+        self.size = (480 + 320, 480)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"cannot create the video's directory: {exc.strerror}",
+                              str(path)) from None
+        self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                      self.size)
+        if not self.writer.isOpened():
+            raise ConfigError("cannot open the video file for writing", str(path))
+
+    def _scene(self) -> np.ndarray:
+        backend = self.context.backend
+        world = getattr(backend, "world", None)
+        if world is None:  # real hardware: no scene camera
+            return np.full((480, 480, 3), 40, np.uint8)
+        from cabletree.backends.pybullet.camera import scene_image
+
+        return scene_image(world.client, 480, 480)
+
+    def _tactile(self, name: str) -> np.ndarray:
+        import cv2
+
+        reader = self.context.existing(f"tactile.{name}")
+        frame = getattr(reader, "latest_frame", None) if reader is not None else None
+        if frame is None:
+            frame = self.context.backend.sensors[name].read() \
+                if name in self.context.backend.sensors else None
+        img = frame.image if frame is not None else np.zeros((240, 320, 3), np.uint8)
+        img = cv2.resize(img, (320, 240))
+        cv2.putText(img, name, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+        return img
+
+    def __call__(self, tree: Any, context: Any, t: float) -> None:
+        if t + 1e-9 < self._next:
+            return
+        import cv2
+
+        self._next = t + self.period_s
+        right = np.vstack([self._tactile("moving"), self._tactile("fixed")])
+        frame = np.hstack([self._scene(), right])
+        cv2.putText(frame, f"t = {t:5.1f} s", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+        self.writer.write(np.ascontiguousarray(frame[:, :, ::-1]))
+        self.frames += 1
+
+    def close(self) -> None:
+        """Finish the file."""
+        self.writer.release()

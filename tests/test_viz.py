@@ -78,3 +78,34 @@ def test_replay_cli_on_a_non_log_is_a_clear_error(tmp_path):
                          timeout=120)
     assert out.returncode == 2 and "not a cabletree run log" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_record_and_verbose(tmp_path):
+    video = tmp_path / "run.mp4"
+    out = subprocess.run(
+        [sys.executable, "-m", "cabletree.cli", "run", str(ROOT / "trees" / "follow_cable.yaml"),
+         "--cable", "usb_nylon", "--controller", "p", "--seed", "2", "--max-time", "1.6",
+         "--record", str(video), "--verbose", "--json", "--tactile-drop", "0.1"],
+        capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert out.returncode in (0, 1), out.stderr[-2000:]
+    assert out.stderr.count("--- t = ") == 2  # t = 0 and 1 s of backend time
+    assert "FollowCable" in out.stderr
+    cap = cv2.VideoCapture(str(video))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    assert len(frames) >= 15  # 10 fps of sim time
+    last = frames[-1]
+    assert last.shape == (480, 800, 3)
+    assert last[:, :480].std() > 5 and last[:, 480:].std() > 15  # scene and tactile drawn
+
+
+def test_bad_fault_options_exit_2(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "cabletree.cli", "run", str(ROOT / "trees" / "follow_cable.yaml"),
+         "--tactile-drop", "1.5"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--tactile-drop" in out.stderr
+    assert "Traceback" not in out.stderr

@@ -32,7 +32,8 @@ def _attribute(module: str, name: str, kind: str) -> Any:
 
 
 def open_backend(kind: str, cable: Any = None, seed: int = 0, gui: bool = False,
-                 hardware: str | None = None) -> Backend:
+                 hardware: str | None = None,
+                 sim_options: dict[str, Any] | None = None) -> Backend:
     """Create a backend, ready to use (call ``close()`` or use it as a context manager).
 
     Args:
@@ -42,6 +43,7 @@ def open_backend(kind: str, cable: Any = None, seed: int = 0, gui: bool = False,
         seed: the episode's seed (sim: every random choice follows from it).
         gui: open the PyBullet GUI (sim only).
         hardware: the hardware configuration file (real only; required there).
+        sim_options: further keyword options of ``SimBackend`` (faults, jack clearance, ...).
 
     Returns:
         The backend, reset with ``seed``.
@@ -52,7 +54,7 @@ def open_backend(kind: str, cable: Any = None, seed: int = 0, gui: bool = False,
     """
     if kind == "sim":
         sim_backend = _attribute("cabletree.backends.pybullet", "SimBackend", "sim")
-        return sim_backend(cable=cable, seed=seed, gui=gui)
+        return sim_backend(cable=cable, seed=seed, gui=gui, **(sim_options or {}))
     if kind == "real":
         if not hardware:
             raise BackendError("the real backend needs a hardware file (--hardware FILE)")
