@@ -161,7 +161,7 @@ def _accuracy(renderer, pipeline: TactilePipeline, args: argparse.Namespace,
                 frame_no += 1
                 obs = pipeline.observe(TactileFrame(image, frame_no / 30.0, frame_no, "moving"))
                 est = obs.estimate
-            if len(keep) < 64:
+            if k < 12:  # frames of every preset for the speed measurement
                 keep.append(image)
             depth = renderer.contact_depth_m(contact)
             half_w = np.sqrt(np.maximum(2.0 * radius * depth - depth * depth, 0.0))
