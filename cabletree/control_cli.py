@@ -474,7 +474,10 @@ def fit_data_file(data_path: str | Path, *, split: str = "trajectory", seed: int
         "split": fit.split,
         "derivative": fit.derivative,
     }
+    from cabletree import __version__
+
     metadata = {
+        "cabletree_version": __version__,
         "commands": commands,
         "data_file": Path(data_path).name,
         "data_sha256": digest,
