@@ -75,14 +75,13 @@ class Calibration:
         self.table = np.ascontiguousarray(self.table, dtype=np.float32)
         self._gx = np.ascontiguousarray(self.table[:, 0])
         self._gy = np.ascontiguousarray(self.table[:, 1])
-        # cell of every (value, reference value) pair, indexed by value * 256 + reference
-        v = np.arange(256, dtype=np.float64) + 0.5
-        log_ratio = np.log(v[:, None] / v[None, :]).ravel()
-        cell = np.floor((log_ratio + self.log_range) * self.bins / (2.0 * self.log_range))
-        self._cell_of_pair = np.clip(cell, 0, self.bins - 1).astype(np.int32)
+        # cell = floor((log(value / reference) + log_range) * bins / (2 log_range)), split
+        # into a per-value table (cv2.LUT) minus a per-pixel reference term
+        k = self.bins / (2.0 * self.log_range)
+        self._log_of_value = (np.log(np.arange(256) + 0.5) * k).astype(np.float32)
         self.reference_small = downsample(self.reference, self.scale)
-        ref = self.reference_small.astype(np.int32)
-        self._ref_code = [np.ascontiguousarray(ref[..., c]) for c in range(3)]
+        self._log_of_reference = (np.log(self.reference_small.astype(np.float32) + 0.5) * k
+                                  - self.bins / 2.0).astype(np.float32)
 
     @property
     def step_m(self) -> float:
@@ -92,13 +91,11 @@ class Calibration:
     def cell_index(self, image_small: np.ndarray) -> np.ndarray:
         """Table cell of every pixel of a downsampled image (``h x w`` int32)."""
         n = self.bins
-        table = self._cell_of_pair
-        idx = None
-        for c in range(3):
-            pair = (image_small[..., c].astype(np.int32) << 8) | self._ref_code[c]
-            cell = np.take(table, pair)
-            idx = cell if idx is None else idx * n + cell
-        return idx
+        code = cv2.LUT(image_small, self._log_of_value)
+        cv2.subtract(code, self._log_of_reference, dst=code)
+        np.clip(code, 0.0, n - 1.0, out=code)
+        cell = code.astype(np.int32)  # truncation is floor here: code >= 0
+        return (cell[..., 0] * n + cell[..., 1]) * n + cell[..., 2]
 
     def slopes(self, image_small: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Slopes ``(gx, gy)`` of the indentation depth of a downsampled image.

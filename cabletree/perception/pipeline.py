@@ -88,6 +88,7 @@ class TactilePipeline:
         self.fill_px = fill_px
         self._flatten = None
         self._pool = 4
+        self._pool_kernel = np.ones((self._pool, self._pool), np.uint8)
         if flatten_m:
             k = 2 * round(flatten_m / (calibration.step_m * self._pool) / 2) + 1
             self._flatten = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
@@ -173,7 +174,7 @@ class TactilePipeline:
         the level never rises above the fine map's), brought back to full size."""
         h, w = depth.shape
         f = self._pool
-        coarse = depth[: h - h % f, : w - w % f].reshape(h // f, f, w // f, f).min(axis=(1, 3))
+        coarse = cv2.erode(depth, self._pool_kernel)[f // 2::f, f // 2::f]
         level = cv2.morphologyEx(coarse, cv2.MORPH_OPEN, self._flatten,
                                  borderType=cv2.BORDER_REPLICATE)
         return cv2.resize(level, (w, h), interpolation=cv2.INTER_LINEAR)
