@@ -209,6 +209,13 @@ def _profile_radius(across_m: np.ndarray, depth_m: np.ndarray, top_fraction: flo
     t = across_m[top].astype(float)
     z = depth_m[top].astype(float)
     t = t - t.mean()
-    A = np.stack([np.ones_like(t), t, t * t], axis=1)
-    coef, *_ = np.linalg.lstsq(A, z, rcond=None)
-    return float(-0.5 / coef[2]) if coef[2] < 0 else 0.0
+    t2 = t * t
+    # normal equations of z = c0 + c1 t + c2 t^2 (3 x 3; t is centred, so sum t = 0)
+    s2, s3, s4 = t2.sum(), (t2 * t).sum(), (t2 * t2).sum()
+    m = np.array([[t.size, 0.0, s2], [0.0, s2, s3], [s2, s3, s4]])
+    rhs = np.array([z.sum(), t @ z, t2 @ z])
+    try:
+        c2 = np.linalg.solve(m, rhs)[2]
+    except np.linalg.LinAlgError:
+        return 0.0
+    return float(-0.5 / c2) if c2 < 0 else 0.0
