@@ -215,13 +215,13 @@ class SimBackend(Backend):
         self.world._pre_step.clear()
         geometry = SensorGeometry()
         start = FIXED_GRIPPER_POSE.position - [CABLE_TAIL_BEHIND_M, 0, 0]
-        self.rope = Rope(c, self.cable, start, self.rope_options,
+        self.rope = Rope(c, self.cable, start, self.rope_options, fixed_base=False,
                          time_step_s=self.world.dt)
         self.moving_body = MovingGripperBody(c, np.array(MOVING_TCP_START), geometry,
                                              self.servo_options, self.world.dt,
                                              self.world.options.gravity_m_s2)
         self.fixed_body = FixedGripperBody(c, FIXED_GRIPPER_POSE, geometry,
-                                           self.servo_options, self.cable.diameter_m)
+                                           self.servo_options, self.rope)
         err = rng.normal(0.0, self.jack_pose_error_m, 2) if self.jack_pose_error_m > 0 \
             else np.zeros(2)
         jp = JACK_POSE
@@ -290,8 +290,11 @@ class SimBackend(Backend):
                    / (2.0 * self.cable.friction))
         width = d - 2.0 * hold / self.servo_options.stiffness_n_per_m
         self._moving.command_width(width, self.limits.moving_gripper.max_current_ma)
+        self.fixed_body.width_now_m = d + 1e-3  # open just around the cable
         self._fixed.command_width(0.0, self.limits.fixed_gripper.max_current_ma)
         self.fixed_body.update(1.0)
+        if not self.fixed_body.holding():
+            raise BackendError("sim reset: the fixed gripper did not grip the cable's beginning")
 
     def _swing(self, rng: np.random.Generator) -> None:
         if not self.randomise:

@@ -13,9 +13,10 @@ and three revolute joints (x, y, z, then yaw, pitch, roll) carry the TCP (the ar
 (a box the size of the GelSight sensing area, compliant contact) with friction 1.0: Bullet
 multiplies friction coefficients, so the cable's own coefficient is the one that acts.
 
-Fixed gripper: a static body with two fingers (visual); the cable's beginning is the rope's
-fixed base. Its pads do not collide with the cable (it never slides there, and the contacts
-would cost simulation time).
+Fixed gripper: a static body with two fingers (visual) whose grip is a weld: closing on the
+cable fixes the capsule under its pad centre to the world, opening releases it, so the cable
+can be fed to it for a regrasp. Its pads do not collide with the cable (the cable never slides
+there, and the contacts would cost simulation time).
 """
 
 from __future__ import annotations
@@ -260,28 +261,35 @@ class MovingGripperBody:
 
 
 class FixedGripperBody:
-    """The gripper on the table, holding the cable's beginning.
+    """The gripper on the table; grips by a weld (module notes).
 
-    The grip is the rope's fixed base (see ``rope.py``): the fingers open and close (width,
-    current and squeeze force are modelled like the moving gripper's), but opening does not
-    release the cable in this version.
+    Closing on the cable (the target below the cable's width, the cable within the jaws)
+    fixes the capsule under the pad centre to the world with a ``JOINT_FIXED`` constraint,
+    pulled into the jaws' plane; opening (target at or above the cable's width) removes it.
+    The fingers move at the servo's speed and stop on the cable; the squeeze force follows
+    the same law as the moving gripper's (``K (d - target) / 2``, clamped by the current).
 
     Args:
         client: PyBullet client.
         pose: pad centre pose (the TCP of this gripper).
         geometry: sensor (pad) geometry.
         servo: finger drive constants (force per mA, speed).
-        cable_diameter_m: diameter of the cable in its jaws.
+        rope: the cable.
     """
 
     UPPER, LOWER = 0, 1
+    WELD_MAX_FORCE_N = 50.0
+    """Strength of the weld (far above any friction the moving gripper can apply)."""
+    CAPTURE_MARGIN_M = 0.006
+    """The fingers are longer than the gel along x: cable this far beyond the pad is caught."""
 
     def __init__(self, client: int, pose: Pose, geometry: SensorGeometry,
-                 servo: ServoOptions, cable_diameter_m: float):
+                 servo: ServoOptions, rope):
         self.client = client
         self.pose = pose
         self.options = servo
-        self.cable_diameter_m = cable_diameter_m
+        self.rope = rope
+        self.geometry = geometry
         (_, uvis), (_, lvis) = _pad_shapes(client, geometry, collide=False)
         rot = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz])
         self.rotation = rot
@@ -295,10 +303,12 @@ class FixedGripperBody:
             physicsClientId=client)
         p.setJointMotorControlArray(self.body, [0, 1], p.VELOCITY_CONTROL, forces=[0, 0],
                                     physicsClientId=client)
-        self.target_m = cable_diameter_m
+        self.target_m = 0.1
         self.max_force_n = servo.newton_per_ma * 1000.0
-        self.width_now_m = cable_diameter_m
+        self.width_now_m = 0.1
         self.squeeze_n = 0.0
+        self.constraint: int | None = None
+        self.held_segment: int | None = None
         self._shown = -1.0
 
     def set_target(self, width_m: float, current_ma: float) -> None:
@@ -306,26 +316,82 @@ class FixedGripperBody:
         self.target_m = width_m
         self.max_force_n = self.options.newton_per_ma * current_ma
 
+    def holding(self) -> bool:
+        """Whether the weld holds the cable."""
+        return self.constraint is not None
+
     def update(self, elapsed_s: float) -> None:
-        """Move the fingers toward the target (they stop on the cable) and set the squeeze."""
+        """Move the fingers toward the target and make or break the weld."""
+        d = self.rope.radius_m * 2.0
+        if self.constraint is not None:
+            if self.target_m >= d:
+                self.release()
+            else:
+                self.squeeze_n = min(self.options.stiffness_n_per_m * (d - self.target_m) / 2.0,
+                                     self.max_force_n)
+                return
         step = self.options.max_speed_m_s * 2.0 * elapsed_s
-        d = self.cable_diameter_m
-        target = max(self.target_m, d)
-        self.width_now_m += min(max(target - self.width_now_m, -step), step)
-        if self.width_now_m <= d + 1e-9 and self.target_m < d:
-            self.squeeze_n = min(self.options.stiffness_n_per_m * (d - self.target_m) / 2.0,
-                                 self.max_force_n)
-        else:
-            self.squeeze_n = 0.0
+        goal = self.target_m
+        if goal < self.width_now_m and goal < d and self.width_now_m > d:
+            # closing: whatever lies between the fingers is swept into the jaws and gripped
+            hit = self._under_pad()
+            if hit is not None:
+                self.width_now_m = d
+                self._weld(*hit)
+                self.squeeze_n = min(self.options.stiffness_n_per_m * (d - goal) / 2.0,
+                                     self.max_force_n)
+                self._show()
+                return
+        self.width_now_m += min(max(goal - self.width_now_m, -step), step)
+        self._show()
+
+    def _show(self) -> None:
         if self.width_now_m != self._shown:  # only touch PyBullet when the fingers move
             for j in (self.UPPER, self.LOWER):
                 p.resetJointState(self.body, j, self.width_now_m / 2.0,
                                   physicsClientId=self.client)
             self._shown = self.width_now_m
 
-    def holding(self) -> bool:
-        """Whether the fingers squeeze the cable."""
-        return self.squeeze_n > 0.0
+    def _under_pad(self) -> tuple[int, float, np.ndarray] | None:
+        """The cable segment under the pad centre: ``(segment, along_m, quat)`` or None."""
+        rope = self.rope
+        nodes, quats = rope.link_frames()
+        centre = self.pose.position
+        a, ab = nodes[:-1], np.diff(nodes, axis=0)
+        t = np.clip(np.einsum("ij,ij->i", centre - a, ab) / np.einsum("ij,ij->i", ab, ab),
+                    0.0, 1.0)
+        closest = a + ab * t[:, None]
+        k = int(np.argmin(np.sum((closest - centre) ** 2, axis=1)))
+        local = self.rotation.inv().apply(closest[k] - centre)
+        lx, ly = self.geometry.size_m
+        if (abs(local[0]) > lx / 2.0 + self.CAPTURE_MARGIN_M or abs(local[1]) > ly / 2.0
+                or abs(local[2]) > self.width_now_m / 2.0 + rope.radius_m):
+            return None
+        return k, float(t[k] * rope.segment_m), np.asarray(quats[k])
+
+    def _weld(self, segment: int, along_m: float, quat: np.ndarray) -> None:
+        rope, c = self.rope, self.client
+        nodes, _ = rope.link_frames()
+        point = nodes[segment] + Rotation.from_quat(quat).apply([along_m, 0, 0])
+        local = self.rotation.inv().apply(point - self.pose.position)
+        local[2] = 0.0  # the closing fingers centre the cable between them
+        goal = self.pose.position + self.rotation.apply(local)
+        # createConstraint takes the pivot relative to the link's centre of mass, which is
+        # half a segment along the capsule from its frame
+        pivot = [along_m - rope.segment_m / 2.0, 0.0, 0.0]
+        self.constraint = p.createConstraint(
+            rope.body, rope.segment_links[segment], -1, -1, p.JOINT_FIXED, [0, 0, 0], pivot,
+            goal.tolist(), [0, 0, 0, 1], quat.tolist(), physicsClientId=c)
+        p.changeConstraint(self.constraint, maxForce=self.WELD_MAX_FORCE_N, physicsClientId=c)
+        self.held_segment = segment
+
+    def release(self) -> None:
+        """Drop the weld."""
+        if self.constraint is not None:
+            p.removeConstraint(self.constraint, physicsClientId=self.client)
+        self.constraint = None
+        self.held_segment = None
+        self.squeeze_n = 0.0
 
     def width_m(self) -> float:
         """Present opening."""

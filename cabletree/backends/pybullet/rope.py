@@ -18,9 +18,9 @@ seeded random curvature and twist of the rest shape is what makes an open-loop s
 cable. The capsules' rotational inertia is scaled up (x ``inertia_scale``) so the explicit
 springs stay stable at a 1 ms step for the stiffest preset.
 
-The cable's first segment is the multibody's fixed base: the fixed gripper's grip on the
-cable's beginning. (A floating base held by a fixed constraint was unstable with these light
-links, measured; so the beginning cannot be released in this version.)
+The chain has a floating base (its first segment); the fixed gripper holds the cable with a
+fixed constraint on the capsule under its pad (``gripper.py``). ``fixed_base=True`` clamps the
+first segment instead (used by the beam test).
 
 The optional plug (headphone cable) is one more rigid link: a housing cylinder then the pin.
 """

@@ -209,7 +209,7 @@ class GroundTruth:
     def _pad_forces(self, which: str) -> tuple[float, tuple[float, float]]:
         scene = self.scene
         if which == "fixed":
-            # the grip is the rope's fixed base: the squeeze is modelled, friction is not
+            # the weld holds the cable: the squeeze is modelled, the friction is not
             return float(scene.fixed_body.squeeze_n), (0.0, 0.0)
         body = scene.moving_body
         c = scene.world.client
