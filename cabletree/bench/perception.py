@@ -14,7 +14,9 @@ contacts it builds itself (benchmarks may use the truth):
 - plug: seeded synthetic sweeps along a headphone cable whose radius steps up to the plug
   housing at a known arc length, with the pose and the load wandering, fed to the plug
   detector; a detection while the housing is not yet on the pad is a false detection;
-- speed: the full pipeline (``estimate``) on 240 x 320 frames, one thread, median of many.
+- speed: the full pipeline (``estimate``) on 240 x 320 frames, one thread, median of many
+  frames; wall-clock (``frames_per_s``) and the thread's CPU time (``frames_per_s_cpu``,
+  what a core of its own would give when the machine is shared).
 """
 
 from __future__ import annotations
@@ -251,15 +253,20 @@ def _plug_sweeps(renderer, pipeline: TactilePipeline, args: argparse.Namespace) 
     }
 
 
-def _timing(pipeline: TactilePipeline, frames: list[np.ndarray], n: int) -> list[float]:
+def _timing(pipeline: TactilePipeline, frames: list[np.ndarray], n: int
+            ) -> tuple[list[float], list[float]]:
+    """Wall-clock and thread CPU time of ``estimate`` per frame (CPU time is what one core
+    dedicated to perception would need; wall time also counts waiting on a shared machine)."""
     pipeline.reset()
-    times = []
+    wall, cpu = [], []
     for i in range(n):
         frame = TactileFrame(frames[i % len(frames)], i / 30.0, i, "moving")
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         pipeline.estimate(frame)
-        times.append(time.perf_counter() - t0)
-    return times
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
+    return wall, cpu
 
 
 def _r2(x: np.ndarray, y: np.ndarray) -> float:
@@ -294,7 +301,7 @@ def run(args: argparse.Namespace) -> dict:
         keep: list[np.ndarray] = []
         scored = _accuracy(renderer, pipeline, args, keep)
         plug = _plug_sweeps(renderer, pipeline, args) if args.plug_sweeps else {}
-        times = _timing(pipeline, keep, args.timing_frames)
+        times, cpu_times = _timing(pipeline, keep, args.timing_frames)
     finally:
         cv2.setNumThreads(threads)
 
@@ -312,10 +319,13 @@ def run(args: argparse.Namespace) -> dict:
                                    np.array([c.d_m for c in cs])),
             }
     med = float(np.median(times))
+    cpu_med = float(np.median(cpu_times))
     return {
         "frames_per_s": 1.0 / med,
         "pipeline_ms_median": med * 1e3,
         "pipeline_ms_p90": float(np.percentile(times, 90)) * 1e3,
+        "frames_per_s_cpu": 1.0 / cpu_med if cpu_med > 0 else float("nan"),
+        "pipeline_cpu_ms_median": cpu_med * 1e3,
         "y_rms_mm": float(np.sqrt(np.mean([c.y_err_m ** 2 for c in ok])) * 1e3),
         "theta_rms_deg": float(np.degrees(np.sqrt(np.mean([c.theta_err_rad ** 2 for c in ok])))),
         "y_max_abs_mm": float(max(abs(c.y_err_m) for c in ok) * 1e3),
@@ -340,7 +350,8 @@ def summarise(result: dict) -> str:
         f"({result['invalid_estimates']} without a contact estimate), markers {result['markers']}",
         f"  speed          {result['frames_per_s']:8.0f} frames/s  "
         f"(median {result['pipeline_ms_median']:.2f} ms, p90 {result['pipeline_ms_p90']:.2f} ms, "
-        f"one thread)",
+        f"one thread; CPU time {result['pipeline_cpu_ms_median']:.2f} ms = "
+        f"{result['frames_per_s_cpu']:.0f} frames/s)",
         f"  y              {result['y_rms_mm']:8.3f} mm rms   (max {result['y_max_abs_mm']:.3f})",
         f"  theta          {result['theta_rms_deg']:8.3f} deg rms  "
         f"(max {result['theta_max_abs_deg']:.3f})",
