@@ -124,7 +124,7 @@ class MarkerTracker:
         nn, _ = tree.query(ref, k=2)
         self.pitch_px = float(np.median(nn[:, 1]))
         pairs = tree.query_pairs(1.5 * self.pitch_px, output_type="ndarray")
-        # row-normalised neighbour averaging matrix (grid neighbours, incl. diagonals)
+        # grid neighbours (incl. diagonals) as a 0/1 adjacency matrix
         n = ref.shape[0]
         adj = np.zeros((n, n))
         adj[pairs[:, 0], pairs[:, 1]] = 1.0
@@ -144,7 +144,7 @@ class MarkerTracker:
         mean = (w @ disp) / np.maximum(cnt, 1.0)[:, None]
         return mean, cnt > 0
 
-    def _assign(self, detections: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    def _assign(self, cost: np.ndarray) -> np.ndarray:
         gate2 = (self.params.gate * self.pitch_px) ** 2
         big = 1e6 * gate2
         rows, cols = linear_sum_assignment(np.where(cost <= gate2, cost, big))
@@ -169,7 +169,7 @@ class MarkerTracker:
             return self.displacement_px.copy()
         pred = ref + self.displacement_px
         cost_prev = cdist(pred, det, "sqeuclidean")
-        match = self._assign(det, cost_prev)
+        match = self._assign(cost_prev)
         known = match >= 0
         disp = np.zeros_like(ref)
         disp[known] = det[match[known]] - ref[known]
@@ -177,13 +177,13 @@ class MarkerTracker:
         rough = known & has
         jump = np.abs(disp[rough] - nbr[rough]).max() if rough.any() else 0.0
         if not known.all() or jump > self.params.consistent * self.pitch_px:
-            # second pass: the smoothness term pulls toward the neighbours' mean displacement
-            # (skipped when every marker was found and already agrees with its neighbours:
-            # the assignment would not change)
+            # Second pass: the smoothness term pulls each marker toward its neighbours' mean
+            # displacement. Skipped when every marker was found and agrees with its
+            # neighbours to a tenth of the pitch: there is nothing for it to correct.
             nbr[~has] = self.displacement_px[~has]
             lam = self.params.smoothness
             cost = (cost_prev + lam * cdist(ref + nbr, det, "sqeuclidean")) / (1.0 + lam)
-            match = self._assign(det, cost)
+            match = self._assign(cost)
             known = match >= 0
             disp = np.zeros_like(ref)
             disp[known] = det[match[known]] - ref[known]
