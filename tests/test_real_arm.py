@@ -85,8 +85,12 @@ def test_connects_and_reads_the_emulated_pose(arm, emulator):
     pose = arm.tcp_pose()
     assert np.allclose(pose.to_array(), START_POSE)
     assert emulator.state()["program_running"]
+    n = len(log_of(emulator, "setWatchdog"))
+    time.sleep(0.3)  # not armed before the first motion: connecting is not a stall
+    assert emulator.state()["program_running"]
+    arm.set_tcp_velocity([0.0] * 6, 0.05)
     wd = log_of(emulator, "setWatchdog")
-    assert wd and wd[-1]["min_frequency"] == pytest.approx(10.0)
+    assert len(wd) == n + 1 and wd[-1]["min_frequency"] == pytest.approx(10.0)
 
 
 def test_speedl_moves_the_tcp_and_limits_apply(arm, emulator):
@@ -200,7 +204,9 @@ def test_emergency_stop_is_a_safety_error(arm, emulator):
 
 
 def test_frozen_data_is_detected_as_stale(arm, emulator):
-    arm.tcp_pose()
+    # (the watchdog is armed first: arming waits for the controller's answer, which a hung
+    # controller never gives; see URArm._arm_watchdog)
+    arm.set_tcp_velocity([0.0] * 6, 0.05)
     emulator.request("freeze")
     t0 = time.monotonic()
     with pytest.raises(HardwareError, match=f"{HOST}: no fresh data"):

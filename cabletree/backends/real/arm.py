@@ -101,6 +101,8 @@ class URArm(Arm):
         now: the backend clock's ``now``.
         connect_timeout_s: bound on each connection step.
         watchdog_min_hz: below this command rate the control script stops the arm; 0 = off.
+            Armed by the first motion command; kept alive by commands, reads and
+            :meth:`keepalive`.
         stale_data_s: raise if the robot's timestamp does not advance for this long.
 
     Raises:
@@ -145,11 +147,38 @@ class URArm(Arm):
             time.sleep(0.01)
         self._last_stamp_wall = time.monotonic()
         self.period_s = 1.0 / (frequency_hz or 125.0)
-        if watchdog_min_hz > 0 and not self._control.setWatchdog(float(watchdog_min_hz)):
-            self._disconnect()
-            raise HardwareError(f"UR robot at {host}: setting the watchdog failed")
         self.watchdog_min_hz = watchdog_min_hz
+        self._watchdog_armed = False
         self.check()
+
+    def _arm_watchdog(self) -> None:
+        # Armed with the first motion command, not at connect: opening the rest of the robot
+        # (grippers, cameras) may take longer than one watchdog period.
+        if self._watchdog_armed or self.watchdog_min_hz <= 0:
+            return
+        # setWatchdog waits for the controller's answer; if the link died a moment ago ur_rtde
+        # would wait (holding the GIL) in its reconnect loop, so confirm fresh data first.
+        if not self._data_fresh():
+            self._raise_fault(HardwareError(f"UR robot at {self.host}: no fresh data before "
+                                            f"arming the watchdog (link lost or controller "
+                                            f"hung)"))
+        ok = self._guard("setting the watchdog",
+                         lambda: self._control.setWatchdog(float(self.watchdog_min_hz)))
+        if not ok:
+            self.check()
+            self._raise_fault(HardwareError(f"UR robot at {self.host}: setting the watchdog "
+                                            f"failed"))
+        self._watchdog_armed = True
+
+    def keepalive(self) -> None:
+        """Check the robot and kick the watchdog between commands (the backend clock calls
+        this while the control loop waits for its next cycle).
+
+        Raises:
+            HardwareError, SafetyError: as :meth:`check`, once, when a fault appears.
+        """
+        if self._watchdog_armed and self.fault is None and not self._closed:
+            self.check()
 
     # ------------------------------------------------------------------ safety checks
 
@@ -209,7 +238,7 @@ class URArm(Arm):
             self._raise_fault(HardwareError(
                 f"UR robot at {self.host}: the control script stopped (watchdog expired, or "
                 f"stopped from the pendant)"))
-        if self.watchdog_min_hz > 0:
+        if self._watchdog_armed:
             self._guard("kicking the watchdog", c.kickWatchdog)
 
     # ------------------------------------------------------------------ hooks
@@ -224,6 +253,7 @@ class URArm(Arm):
 
     def _send_tcp_velocity(self, twist: np.ndarray, accel_m_s2: float, duration_s: float) -> None:
         self.check()
+        self._arm_watchdog()
         # The UR keeps a speedL going until the next command; the time argument bounds how long
         # the controller's speedl call lasts, and the watchdog is the backstop if we stall.
         self._guard("speedL", lambda: self._control.speedL(
@@ -248,6 +278,7 @@ class URArm(Arm):
             raise SafetyError(f"refused a servoL target {np.round(target, 4).tolist()} outside "
                               f"the workspace box")
         self.check()
+        self._arm_watchdog()
         self._guard("servoL", lambda: self._control.servoL(
             [float(v) for v in target], 0.0, 0.0, float(duration_s), float(lookahead_s),
             float(gain)))
@@ -258,6 +289,7 @@ class URArm(Arm):
         # kicking the watchdog: a blocking moveL would starve the watchdog (the controller
         # stops the program) and would notice a protective stop only at the end.
         self.check()
+        self._arm_watchdog()
         target = pose.to_array()
         c = self._control
         self._moving = True

@@ -51,6 +51,7 @@ class RealBackend(Backend):
             self._arm = URArm(a.host, a.frequency_hz, limits=config.limits.arm,
                               now=self._clock.now, connect_timeout_s=a.connect_timeout_s,
                               watchdog_min_hz=a.watchdog_min_hz, stale_data_s=a.stale_data_s)
+            self._clock.keepalive = self._arm.keepalive
             self._grippers["moving"] = _gripper(config.moving_gripper, "moving")
             self._grippers["fixed"] = _gripper(config.fixed_gripper, "fixed")
             for name, s in config.sensors.items():

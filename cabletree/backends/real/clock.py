@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from cabletree.backends.base import Clock, Rate
 
@@ -16,9 +17,16 @@ class WallClock(Clock):
         sleep: the sleep function (injectable for tests of callers; defaults to ``time.sleep``).
     """
 
-    def __init__(self, sleep=time.sleep):
+    KEEPALIVE_PERIOD_S = 0.02
+    """Longest sleep between two keep-alive calls."""
+
+    def __init__(self, sleep: Callable[[float], None] = time.sleep):
         self._sleep = sleep
         self._epoch = time.monotonic()
+        self.keepalive: Callable[[], None] | None = None
+        """Called while waiting (at least every :attr:`KEEPALIVE_PERIOD_S`): the hardware
+        backend checks the arm and kicks its watchdog here, so a loop that waits on this clock
+        keeps the robot alive and a stalled loop lets the watchdog stop it."""
 
     def reset(self) -> None:
         """Start a new epoch: ``now()`` reads 0 right after."""
@@ -30,10 +38,14 @@ class WallClock(Clock):
 
     def sleep_until(self, t: float) -> None:
         """Sleep until ``now() >= t``; returns at once if ``t`` has passed."""
+        if self.keepalive is not None:
+            self.keepalive()
         remaining = t - self.now()
         # sleep() may return a little early; loop so the deadline is kept.
         while remaining > 0:
-            self._sleep(remaining)
+            self._sleep(min(remaining, self.KEEPALIVE_PERIOD_S))
+            if self.keepalive is not None:
+                self.keepalive()
             remaining = t - self.now()
 
     def rate(self, rate_hz: float) -> Rate:

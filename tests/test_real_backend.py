@@ -1,0 +1,221 @@
+"""RealBackend end to end: the real ur_rtde and dynamixel-sdk clients against the emulators,
+cameras on generated video files, configured from a hardware file."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import py_trees
+import pytest
+
+pytest.importorskip("rtde_control")
+pytest.importorskip("dynamixel_sdk")
+
+from peers.dynamixel_emulator import DynamixelBus, Servo, wait_until
+from peers.rtde_emulator import EmulatorProcess
+from test_real_arm import ports_free
+
+from cabletree.backends.real import RealBackend, open_real_backend
+from cabletree.backends.real.gripper import ADDR
+from cabletree.errors import HardwareError, SafetyError
+
+HOST = "127.0.0.44"
+ROOT = Path(__file__).resolve().parents[1]
+
+HARDWARE = """\
+arm:
+  host: {host}
+  frequency_hz: 125
+  connect_timeout_s: 3
+moving_gripper: {{port: {port}, id: 1, zero_offset_ticks: 1000, m_per_tick: 2.5e-5,
+                 max_current_ma: 500}}
+fixed_gripper: {{port: {port}, id: 2, zero_offset_ticks: 1000, m_per_tick: 2.5e-5}}
+sensors:
+  moving: {{source: moving.avi, crop_px: 10, reference_frames: 3}}
+  fixed: {{source: fixed.avi, reference_frames: 3}}
+landmarks:
+  jack: [0.32, 0.02, 0.40, 0.0, 3.141592653589793, 0.0]
+"""
+
+
+@pytest.fixture(autouse=True)
+def patient_bus(monkeypatch):
+    """As in test_real_gripper: give the in-process servo emulator time to answer."""
+    import dynamixel_sdk.port_handler as ph
+
+    monkeypatch.setattr(ph, "LATENCY_TIMER", 25)
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    yield
+    sys.setswitchinterval(old)
+
+
+@pytest.fixture(scope="module")
+def emulator():
+    if not ports_free(HOST):
+        pytest.skip(f"UR ports on {HOST} are in use")
+    emu = EmulatorProcess(HOST, lifetime_s=90.0)
+    yield emu
+    emu.kill()
+
+
+@pytest.fixture
+def bus():
+    b = DynamixelBus([Servo(1, 1800), Servo(2, 1800)])
+    yield b
+    b.close()
+
+
+@pytest.fixture(scope="module")
+def videos(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("hw")
+    for name, colour in (("moving", (40, 90, 160)), ("fixed", (160, 90, 40))):
+        w = cv2.VideoWriter(str(d / f"{name}.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 25.0,
+                            (340, 260))
+        for _ in range(5):
+            w.write(np.full((260, 340, 3), colour, np.uint8))
+        w.release()
+    return d
+
+
+@pytest.fixture
+def hardware_file(videos, bus, emulator) -> Path:
+    emulator.request("clear")
+    emulator.request("set_pose", pose=[0.3, 0.0, 0.4, 0.0, np.pi, 0.0])
+    p = videos / "hardware.yaml"
+    p.write_text(HARDWARE.format(host=HOST, port=bus.port))
+    return p
+
+
+def log_of(emulator, cmd: str) -> list[dict]:
+    return [e for e in emulator.state()["log"] if e["cmd"] == cmd]
+
+
+def test_opens_every_part_and_closes_safely(hardware_file, emulator, bus):
+    with open_real_backend(str(hardware_file)) as backend:
+        assert backend.name == "real"
+        assert np.allclose(backend.arm.tcp_pose().position, [0.3, 0.0, 0.4])
+        assert backend.landmarks()["jack"].x == pytest.approx(0.32)
+        backend.moving_gripper.command_width(0.02, 300.0)
+        backend.fixed_gripper.command_width(0.01)
+        assert wait_until(lambda: abs(backend.moving_gripper.width() - 0.02) < 5e-5, 3.0)
+        frame = backend.sensors["moving"].read()
+        assert frame.image.shape == (240, 320, 3) and frame.sensor == "moving"
+        assert backend.sensors["fixed"].reference().image.shape == (240, 320, 3)
+        t0 = backend.clock.now()
+        backend.clock.sleep(0.05)
+        assert backend.clock.now() - t0 >= 0.05
+        backend.reset(seed=3)
+        assert backend.clock.now() < 0.05
+        for _ in range(10):
+            backend.arm.set_tcp_velocity([0.02, 0, 0, 0, 0, 0], 0.05)
+            time.sleep(0.008)
+        goal = bus.read(1, ADDR.goal_position, 4)
+    # leaving the block: arm stopped, control script stopped, grippers kept their targets
+    assert log_of(emulator, "speedStop") and log_of(emulator, "stopScript")
+    assert not emulator.state()["program_running"]
+    assert bus.read(1, ADDR.goal_position, 4) == goal == 1000 + 800
+
+
+def test_a_failing_part_closes_the_parts_already_open(hardware_file, emulator):
+    text = hardware_file.read_text().replace("fixed_gripper: {port: ", "fixed_gripper: {port: "
+                                             "/dev/nonexistent-")
+    hardware_file.write_text(text)
+    n_stop = len(log_of(emulator, "stopScript"))
+    with pytest.raises(HardwareError, match="/dev/nonexistent-"):
+        open_real_backend(str(hardware_file))
+    assert len(log_of(emulator, "stopScript")) == n_stop + 1  # the arm was released again
+
+
+def test_unreachable_robot_fails_within_30s_naming_the_host(tmp_path):
+    p = tmp_path / "hw.yaml"
+    # nothing listens on 127.0.0.2; the gripper ports do not exist either: the arm comes first
+    p.write_text(HARDWARE.format(host="127.0.0.2", port="/dev/nonexistent-bus"))
+    t0 = time.monotonic()
+    with pytest.raises(HardwareError, match=r"UR robot at 127\.0\.0\.2"):
+        RealBackend.from_file(p)
+    assert time.monotonic() - t0 < 30.0
+
+
+def test_protective_stop_fails_a_tree_cleanly(hardware_file, emulator):
+    from cabletree.behaviours import registry
+    from cabletree.skills.context import RobotContext, RunConfig
+
+    with open_real_backend(str(hardware_file)) as backend:
+        context = RobotContext(backend, RunConfig(control_rate_hz=125.0))
+        spec = registry.get("MoveToJack")
+        node = spec.cls(name="to jack", context=context, landmark="jack",
+                        offset_m=(0.0, 0.0, 0.0), speed_m_s=0.02, tolerance_m=5e-4,
+                        timeout_s=30.0)
+        node.setup_ports(port_remappings={"jack_pose": "/jack_pose"})
+        root = py_trees.composites.Sequence("task", memory=True, children=[node])
+        tree = py_trees.trees.BehaviourTree(root)
+        with pytest.raises(SafetyError, match=f"{HOST} is protective-stopped"):
+            for i in range(300):
+                if i == 20:
+                    emulator.request("protective_stop")
+                tree.tick()
+                time.sleep(0.008)
+        assert i <= 22
+        moving_before = len(log_of(emulator, "speedL"))
+    # the context manager made the robot safe without a second error
+    assert len(log_of(emulator, "speedL")) == moving_before
+    assert np.allclose(emulator.state()["twist"], 0.0)
+
+
+def test_cli_run_with_an_unreachable_robot_exits_2_naming_the_host(tmp_path):
+    from cabletree.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "==SUPPRESS==" or
+               getattr(a, "choices", None))
+    if "run" not in (sub.choices or {}):
+        pytest.skip("the 'cabletree run' command is not available yet")
+    p = tmp_path / "hw.yaml"
+    p.write_text(HARDWARE.format(host="127.0.0.2", port="/dev/nonexistent-bus"))
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "cabletree.cli", "run", str(ROOT / "trees" / "follow_cable.yaml"),
+         "--backend", "real", "--hardware", str(p)],
+        capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert time.monotonic() - t0 < 30.0
+    assert proc.returncode == 2, proc.stderr
+    assert "127.0.0.2" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_waiting_on_the_backend_clock_keeps_the_watchdog_fed(hardware_file, emulator):
+    with open_real_backend(str(hardware_file)) as backend:
+        backend.arm.set_tcp_velocity([0.0] * 6, 0.05)  # arms the 10 Hz watchdog
+        backend.clock.sleep(0.8)  # a long wait in a tree (e.g. a Wait behaviour)
+        assert emulator.state()["program_running"]
+        backend.arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+        # the same wait outside the clock starves the watchdog and the controller stops
+        time.sleep(0.8)
+        assert not emulator.state()["program_running"]
+        with pytest.raises(HardwareError, match="control script stopped"):
+            backend.arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+
+
+def test_wall_clock_keeps_deadlines_and_calls_keepalive():
+    from cabletree.backends.real.clock import WallClock
+
+    calls = []
+    clock = WallClock()
+    clock.keepalive = lambda: calls.append(clock.now())
+    t0 = clock.now()
+    clock.sleep_until(t0 + 0.1)
+    assert clock.now() >= t0 + 0.1
+    assert len(calls) >= 0.1 / WallClock.KEEPALIVE_PERIOD_S
+    assert max(np.diff(calls)) < 3 * WallClock.KEEPALIVE_PERIOD_S
+    rate = clock.rate(50.0)
+    start = clock.now()
+    for _ in range(5):
+        rate.sleep()
+    assert 0.1 - 1e-3 <= clock.now() - start < 0.2
+    clock.reset()
+    assert clock.now() < 0.01
