@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -58,3 +59,12 @@ def test_mutated_trees_give_located_problems_or_a_tree(tmp_path, data):
         for loc, message in exc.problems:
             assert loc.file == str(path) and loc.line >= 1 and loc.column >= 1, (loc, message)
             assert message and "\n" not in message
+
+
+@pytest.mark.slow
+@settings(max_examples=2000, deadline=None, suppress_health_check=[
+    HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(mutated())
+def test_two_thousand_mutated_trees(tmp_path, data):
+    """The [safety] issue's bar: >= 2000 fuzzed tree files, no exception but the library's."""
+    test_mutated_trees_give_located_problems_or_a_tree.hypothesis.inner_test(tmp_path, data)
