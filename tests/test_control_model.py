@@ -147,3 +147,21 @@ def test_bad_model_files_name_the_problem(tmp_path, fit):
     path.write_text(json.dumps(data))
     with pytest.raises(ConfigError, match=r"field 'K'.*1x3"):
         CableModel.load(path)
+
+
+def test_the_shipped_default_model_is_a_stable_usb_nylon_model_with_its_provenance():
+    from cabletree.control.model import default_model_path, load_default_model
+
+    model = load_default_model()
+    assert model.cable == "usb_nylon"
+    assert model.is_stable()
+    np.testing.assert_allclose(np.diag(model.Q), [1.0, 1.0, 0.1])
+    np.testing.assert_allclose(model.R, [[0.1]])
+    # K is the LQR gain of the stored (A, B): recompute it.
+    K, _ = design_lqr(model.A, model.B, model.Q, model.R)
+    np.testing.assert_allclose(model.K, K, rtol=1e-6)
+    collect_cmd, fit_cmd = model.metadata["commands"]
+    assert collect_cmd.startswith("cabletree collect --cable usb_nylon --samples 2000 --seed 0")
+    assert fit_cmd.startswith("cabletree fit ") and "model_usb_nylon.json" in fit_cmd
+    assert set(model.metadata["r2"]) == {"y", "theta", "alpha"}
+    assert default_model_path().name == "model_usb_nylon.json"
