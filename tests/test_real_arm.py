@@ -70,11 +70,32 @@ def emulator():
 
 @pytest.fixture
 def arm(emulator):
+    """A fresh arm for a test that faults it (a faulted URArm is spent)."""
     emulator.request("clear")
     emulator.request("set_pose", pose=START_POSE)
     a = URArm(HOST, 125.0, connect_timeout_s=5.0, watchdog_min_hz=10.0)
     yield a
     a.close()
+
+
+@pytest.fixture(scope="class")
+def shared(emulator):
+    """One arm for the tests of a class that leave it healthy (each connection costs ~1 s to
+    close); closed before the fault tests run."""
+    emulator.request("clear")
+    a = URArm(HOST, 125.0, connect_timeout_s=5.0, watchdog_min_hz=0.0)
+    yield a
+    a.close()
+
+
+@pytest.fixture
+def healthy_arm(shared, emulator):
+    """The shared arm, at rest at the start pose."""
+    shared.stop()
+    emulator.request("set_pose", pose=START_POSE)
+    time.sleep(0.02)
+    yield shared
+    assert shared.fault is None, "a test using the shared arm faulted it"
 
 
 def log_of(emulator, cmd: str) -> list[dict]:
@@ -93,62 +114,64 @@ def test_connects_and_reads_the_emulated_pose(arm, emulator):
     assert len(wd) == n + 1 and wd[-1]["min_frequency"] == pytest.approx(10.0)
 
 
-def test_speedl_moves_the_tcp_and_limits_apply(arm, emulator):
-    before = arm.tcp_pose().position
-    t_end = time.monotonic() + 0.4
-    sent = []
-    while time.monotonic() < t_end:
-        sent.append(arm.set_tcp_velocity([1.0, 0, 0, 0, 0, 0], 0.05))  # far above the limit
-        time.sleep(PERIOD_S)
-    arm.stop()
-    after = arm.tcp_pose().position
-    speeds = [e["xd"][0] for e in log_of(emulator, "speedL")]
-    assert max(speeds) <= arm.limits.max_linear_speed_m_s + 1e-9
-    # the acceleration limit shapes the ramp: the first command is far below the request
-    assert speeds[0] < 0.1
-    assert np.all(np.diff(speeds[:20]) >= -1e-12)
-    assert after[0] - before[0] > 0.01
-    assert abs(after[1] - before[1]) < 1e-9
-    assert log_of(emulator, "speedStop")
+class TestMotionOnAHealthyArm:
+    """speedL, servoL, moveL and stop on one connection."""
+
+    def test_speedl_moves_the_tcp_and_limits_apply(self, healthy_arm, emulator):
+        before = healthy_arm.tcp_pose().position
+        t_end = time.monotonic() + 0.4
+        while time.monotonic() < t_end:
+            healthy_arm.set_tcp_velocity([1.0, 0, 0, 0, 0, 0], 0.05)  # far above the limit
+            time.sleep(PERIOD_S)
+        healthy_arm.stop()
+        after = healthy_arm.tcp_pose().position
+        speeds = [e["xd"][0] for e in log_of(emulator, "speedL")]
+        assert max(speeds) <= healthy_arm.limits.max_linear_speed_m_s + 1e-9
+        # the acceleration limit shapes the ramp: the first command is far below the request
+        assert speeds[0] < 0.1
+        assert np.all(np.diff(speeds[:20]) >= -1e-12)
+        assert after[0] - before[0] > 0.01
+        assert abs(after[1] - before[1]) < 1e-9
+        assert log_of(emulator, "speedStop")
 
 
-def test_servol_tracks_a_target_and_refuses_outside_the_box(arm, emulator):
-    target = Pose(0.32, 0.02, 0.4, 0.0, np.pi, 0.0)
-    for _ in range(60):
-        arm.servo_to(target, PERIOD_S)
-        time.sleep(PERIOD_S)
-    assert np.allclose(arm.tcp_pose().position, target.position, atol=2e-3)
-    n = len(log_of(emulator, "servoL"))
-    with pytest.raises(SafetyError, match="outside the workspace"):
-        arm.servo_to(Pose(2.0, 0.0, 0.4), PERIOD_S)
-    assert len(log_of(emulator, "servoL")) == n
-    arm.stop()
-    assert log_of(emulator, "servoStop")
+    def test_servol_tracks_a_target_and_refuses_outside_the_box(self, healthy_arm, emulator):
+        target = Pose(0.32, 0.02, 0.4, 0.0, np.pi, 0.0)
+        for _ in range(60):
+            healthy_arm.servo_to(target, PERIOD_S)
+            time.sleep(PERIOD_S)
+        assert np.allclose(healthy_arm.tcp_pose().position, target.position, atol=2e-3)
+        n = len(log_of(emulator, "servoL"))
+        with pytest.raises(SafetyError, match="outside the workspace"):
+            healthy_arm.servo_to(Pose(2.0, 0.0, 0.4), PERIOD_S)
+        assert len(log_of(emulator, "servoL")) == n
+        healthy_arm.stop()
+        assert log_of(emulator, "servoStop")
 
 
-def test_movel_blocks_until_there_and_refuses_outside_the_box(arm, emulator):
-    target = Pose(0.35, -0.03, 0.38, 0.0, np.pi, 0.0)
-    t0 = time.monotonic()
-    arm.move_to(target, speed_m_s=0.2, accel_m_s2=1.0)
-    took = time.monotonic() - t0
-    assert np.allclose(arm.tcp_pose().to_array(), target.to_array(), atol=1e-6)
-    dist = float(np.linalg.norm(target.position - np.array(START_POSE[:3])))
-    assert took >= 0.8 * dist / 0.2  # blocking: it took the travel time
-    moves = log_of(emulator, "moveL")
-    assert moves[-1]["v"] == pytest.approx(0.2)
-    with pytest.raises(SafetyError, match="outside the workspace"):
-        arm.move_to(Pose(0.3, 0.0, -1.0))
-    assert len(log_of(emulator, "moveL")) == len(moves)
+    def test_movel_blocks_until_there_and_refuses_outside_the_box(self, healthy_arm, emulator):
+        target = Pose(0.35, -0.03, 0.38, 0.0, np.pi, 0.0)
+        t0 = time.monotonic()
+        healthy_arm.move_to(target, speed_m_s=0.2, accel_m_s2=1.0)
+        took = time.monotonic() - t0
+        assert np.allclose(healthy_arm.tcp_pose().to_array(), target.to_array(), atol=1e-6)
+        dist = float(np.linalg.norm(target.position - np.array(START_POSE[:3])))
+        assert took >= 0.8 * dist / 0.2  # blocking: it took the travel time
+        moves = log_of(emulator, "moveL")
+        assert moves[-1]["v"] == pytest.approx(0.2)
+        with pytest.raises(SafetyError, match="outside the workspace"):
+            healthy_arm.move_to(Pose(0.3, 0.0, -1.0))
+        assert len(log_of(emulator, "moveL")) == len(moves)
 
 
-def test_stop_brings_the_arm_to_rest(arm, emulator):
-    for _ in range(40):
-        arm.set_tcp_velocity([0.0, 0.05, 0, 0, 0, 0], 0.05)
-        time.sleep(PERIOD_S)
-    assert emulator.state()["twist"][1] > 0.01
-    arm.stop()
-    time.sleep(0.1)
-    assert np.allclose(emulator.state()["twist"], 0.0)
+    def test_stop_brings_the_arm_to_rest(self, healthy_arm, emulator):
+        for _ in range(40):
+            healthy_arm.set_tcp_velocity([0.0, 0.05, 0, 0, 0, 0], 0.05)
+            time.sleep(PERIOD_S)
+        assert emulator.state()["twist"][1] > 0.01
+        healthy_arm.stop()
+        time.sleep(0.1)
+        assert np.allclose(emulator.state()["twist"], 0.0)
 
 
 def test_watchdog_stops_the_arm_when_commands_stall(arm, emulator):
