@@ -50,6 +50,7 @@ def _physics_episode(args: argparse.Namespace) -> dict:
         steps0 = sim.world.steps
         max_stretch = 0.0
         normal = []
+        mu_samples = []
         wall0, cpu0 = time.perf_counter(), time.process_time()
         sampling = 0.0
         tick = 0
@@ -58,10 +59,13 @@ def _physics_episode(args: argparse.Namespace) -> dict:
             arm.set_tcp_velocity([args.speed if moving else 0.0, 0, 0, 0, 0, 0], 0.016)
             rate.sleep()
             tick += 1
-            if tick % 125 == 0:  # once per sim second; its cost is excluded from the RTF
+            if tick % 25 == 0:  # 5 Hz; the cost of these checks is excluded from the RTF
                 t = time.perf_counter()
                 max_stretch = max(max_stretch, truth.chain_stretch())
-                normal.append(truth.normal_force_n("moving"))
+                pc = truth.pad_contact("moving")
+                normal.append(pc.normal_force_n)
+                if moving and pc.normal_force_n > 0:
+                    mu_samples.append(-pc.friction_force_n[0] / pc.normal_force_n)
                 sampling += time.perf_counter() - t
         wall = time.perf_counter() - wall0 - sampling
         cpu = time.process_time() - cpu0 - sampling
@@ -78,6 +82,8 @@ def _physics_episode(args: argparse.Namespace) -> dict:
             "segments": sim.rope.n_segments,
             "max_chain_stretch": max_stretch,
             "mean_normal_force_n": sum(normal) / max(len(normal), 1),
+            "friction_mu": sim.cable.friction,
+            "friction_measured": statistics.median(mu_samples) if mu_samples else float("nan"),
             "followed_fraction": truth.followed_fraction(),
         }
 
@@ -167,7 +173,9 @@ def summarise(result: dict) -> str:
         f"{result['steps_per_s']:.0f} physics steps/s ({result['time_step_s'] * 1e3:.1f} ms "
         f"steps, {result['segments']} capsules)",
         f"largest chain stretch {result['max_chain_stretch'] * 100:.2e} %, mean grip normal "
-        f"force {result['mean_normal_force_n']:.2f} N, followed {result['followed_fraction']:.2f}",
+        f"force {result['mean_normal_force_n']:.2f} N, sliding friction "
+        f"{result['friction_measured']:.3f} (mu {result['friction_mu']}), followed "
+        f"{result['followed_fraction']:.2f}",
     ]
     for key, value in result.items():
         if key.startswith("tactile_") or key.endswith("_with_tactile"):

@@ -18,6 +18,7 @@ UR5-like 0.25 m/s and 1 m/s^2 TCP limits; both grippers 0-100 mm, 1000 mA (= 8 N
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -67,6 +68,8 @@ JACK_POSE = Pose(0.30, -0.15, 0.15)
 """Calibrated pose of the jack's bore top centre (bore axis = +z)."""
 CABLE_TAIL_BEHIND_M = 0.02
 """How far the cable's beginning sticks out behind the fixed pad centre (-x)."""
+_log = logging.getLogger("cabletree.sim")
+
 SETTLE_S = 0.4
 """Sim time the scene settles after placing the cable, before the clock starts at 0."""
 
@@ -239,6 +242,7 @@ class SimBackend(Backend):
         self._arm.reset()
         self._truth.reset_tracking()
         self._truth.sample()
+        _log.info("sim reset (seed %d): %s", self.seed, self.model_summary())
         if self._sensors is not None:
             for s in self._sensors.values():
                 s.reset()
@@ -246,6 +250,16 @@ class SimBackend(Backend):
     @property
     def scene(self) -> SimBackend:
         return self
+
+    def model_summary(self) -> dict:
+        """The numerical model in force (logged at every reset on ``cabletree.sim``)."""
+        rope = self.rope
+        return {"cable": self.cable.name, "segments": rope.n_segments,
+                "segment_m": rope.segment_m, "time_step_s": self.world.dt,
+                "solver_iterations": self.world.options.solver_iterations,
+                "bending_stiffness_nm_per_rad": rope.stiffness,
+                "inertia_scale": rope.inertia_scale,
+                "chain_stretch": self._truth.chain_stretch()}
 
     def _place_cable(self, rng: np.random.Generator) -> None:
         rope = self.rope
