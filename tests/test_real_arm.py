@@ -226,6 +226,14 @@ def test_emergency_stop_is_a_safety_error(arm, emulator):
         arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
 
 
+def test_a_safeguard_stop_is_a_safety_error(arm, emulator):
+    arm.tcp_pose()
+    emulator.request("safety_mode", mode=5)
+    time.sleep(0.05)
+    with pytest.raises(SafetyError, match="safety mode SAFEGUARD_STOP"):
+        arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+
+
 def test_frozen_data_is_detected_as_stale(arm, emulator):
     # (the watchdog is armed first: arming waits for the controller's answer, which a hung
     # controller never gives; see URArm._arm_watchdog)

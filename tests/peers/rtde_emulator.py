@@ -18,7 +18,8 @@ servoL tracks a target pose, moveL moves in a straight line at the given speed a
 period the program is stopped and the arm halts.
 
 Fault switches come over a small JSON-lines control socket (its port is printed on stdout as
-``READY <port>``): ``protective_stop``, ``emergency_stop``, ``clear``, ``freeze`` (the controller
+``READY <port>``): ``protective_stop``, ``emergency_stop``, ``safety_mode`` (report
+another safety mode, e.g. 5 = safeguard stop), ``clear``, ``freeze`` (the controller
 hangs: data keeps streaming but its timestamp and state stop, commands are ignored), ``drop``
 (a pulled cable: every connection closed, new ones refused for ``hold_s``),
 ``die`` (exit at once), ``state`` (JSON snapshot incl. a log of motion commands).
@@ -159,6 +160,7 @@ class Robot:
         self.protective = False
         self.emergency = False
         self.frozen = False
+        self.safety_mode_override: int | None = None
         self.watchdog_period_s = 0.0
         self.last_input_time = time.monotonic()
         self.log: list[dict] = []  # motion commands received, in order
@@ -183,6 +185,8 @@ class Robot:
         if name == "robot_mode":
             return ROBOT_MODE_RUNNING
         if name == "safety_mode":
+            if self.safety_mode_override is not None:
+                return self.safety_mode_override
             if self.emergency:
                 return SAFETY_ROBOT_EMERGENCY
             return SAFETY_PROTECTIVE if self.protective else SAFETY_NORMAL
@@ -607,6 +611,10 @@ class Emulator:
             elif op == "clear":
                 with r.lock:
                     r.protective = r.emergency = r.frozen = False
+                    r.safety_mode_override = None
+            elif op == "safety_mode":
+                with r.lock:
+                    r.safety_mode_override = int(req["mode"])
             elif op == "freeze":
                 with r.lock:
                     r.frozen = True
