@@ -220,6 +220,8 @@ class SimBackend(Backend):
         start = FIXED_GRIPPER_POSE.position - [CABLE_TAIL_BEHIND_M, 0, 0]
         self.rope = Rope(c, self.cable, start, self.rope_options, fixed_base=False,
                          time_step_s=self.world.dt)
+        world = self.world
+        self.rope.stamp = lambda: world.steps  # cache the chain's geometry per physics step
         self.moving_body = MovingGripperBody(c, np.array(MOVING_TCP_START), geometry,
                                              self.servo_options, self.world.dt,
                                              self.world.options.gravity_m_s2)

@@ -28,6 +28,7 @@ The optional plug (headphone cable) is one more rigid link: a housing cylinder t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,7 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from cabletree.cables import CableSpec
 
-__all__ = ["FIXTURE_GROUP", "ROPE_GROUP", "Rope", "RopeOptions"]
+__all__ = ["FIXTURE_GROUP", "ROPE_GROUP", "Rope", "RopeOptions", "rotate"]
 
 ROPE_GROUP = 1
 """Collision group of the cable's links."""
@@ -66,6 +67,15 @@ class RopeOptions:
     damping_ratio: float = 0.01
     joint_damping: float = 2e-6
     intermediate_mass_kg: float = 1e-6
+
+
+def rotate(quat, v) -> np.ndarray:
+    """Rotate vector(s) ``v`` by the unit quaternion ``(x, y, z, w)`` (cheap, no scipy)."""
+    x, y, z, w = quat
+    q = np.array([x, y, z])
+    v = np.asarray(v, float)
+    t = 2.0 * np.cross(q, v)
+    return v + w * t + np.cross(q, t)
 
 
 class Rope:
@@ -107,6 +117,9 @@ class Rope:
         self.has_plug = plug is not None
         self.plug_length_m = (plug.housing_length_m + plug.length_m) if plug else 0.0
         self.fixed_base = fixed_base
+        self.stamp: Callable[[], int] | None = None
+        self._frames_key = None
+        self._frames = (np.zeros((0, 3)), np.zeros((0, 4)))
         self._build(np.asarray(start, float))
         self.set_rest_angles(np.zeros(self.n_joints))
 
@@ -238,6 +251,7 @@ class Rope:
         """Place the chain: base pose of the cable's beginning, then every joint angle."""
         c = self.client
         seg = self.segment_m
+        self._frames_key = None
         rot = Rotation.from_quat(base_quat)
         com = np.asarray(base_position) + rot.apply([seg / 2.0, 0, 0])
         p.resetBasePositionAndOrientation(self.body, com.tolist(), list(base_quat),
@@ -252,34 +266,36 @@ class Rope:
     def link_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """Node positions ``(n_segments + 1) x 3`` along the cable and segment rotations.
 
+        Cached per physics step when :attr:`stamp` is set (the backend sets it).
+
         Returns:
             ``(nodes, quats)``: nodes[k] is the cable axis point at arc length
             ``k * segment_m``; quats[i] the orientation (x along the cable) of segment i.
         """
+        key = self.stamp() if self.stamp is not None else None
+        if key is not None and self._frames_key == key:
+            return self._frames
         c = self.client
         seg = self.segment_m
         pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
         quats = [orn]
-        base_rot = Rotation.from_quat(orn)
-        first = np.asarray(pos) - base_rot.apply([seg / 2.0, 0, 0])
-        nodes = [first]
+        nodes = [np.asarray(pos) - rotate(orn, [seg / 2.0, 0, 0])]
         links = self.segment_links[1:]
         if links:
-            states = p.getLinkStates(self.body, links, physicsClientId=c)
-            for s in states:
-                nodes.append(np.asarray(s[4]))
-                quats.append(s[5])
-        q = np.asarray(quats)
-        last = nodes[-1] + Rotation.from_quat(q[-1]).apply([seg, 0, 0])
-        nodes.append(last)
-        return np.asarray(nodes), q
+            for st in p.getLinkStates(self.body, links, physicsClientId=c):
+                nodes.append(np.asarray(st[4]))
+                quats.append(st[5])
+        nodes.append(nodes[-1] + rotate(quats[-1], [seg, 0, 0]))
+        self._frames = (np.asarray(nodes), np.asarray(quats))
+        self._frames_key = key
+        return self._frames
 
     def plug_frame(self) -> tuple[np.ndarray, np.ndarray] | None:
         """World position of the plug's root (housing start) and its orientation quaternion."""
         if self.plug_link is None:
             return None
-        s = p.getLinkState(self.body, self.plug_link, physicsClientId=self.client)
-        return np.asarray(s[4]), np.asarray(s[5])
+        st = p.getLinkState(self.body, self.plug_link, physicsClientId=self.client)
+        return np.asarray(st[4]), np.asarray(st[5])
 
     def centreline(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The whole axis, cable then plug: points, arc lengths and radii (at the points).
@@ -295,7 +311,7 @@ class Rope:
         if pf is not None:
             plug = self.spec.plug
             root, quat = pf
-            axis = Rotation.from_quat(quat).apply([1.0, 0, 0])
+            axis = rotate(quat, [1.0, 0, 0])
             extra = [root + axis * 1e-4,
                      root + axis * plug.housing_length_m,
                      root + axis * (plug.housing_length_m + 1e-4),

@@ -103,15 +103,29 @@ class GroundTruth:
 
     # ---------------------------------------------------------------- cable in the gripper
 
-    def _axis_samples(self, step_m: float = 0.001):
+    def _axis_samples(self, step_m: float = 0.001, near: np.ndarray | None = None,
+                      span_m: float = 0.05):
+        """Samples of the smooth axis: all of it, or the arc within ``span_m`` of the cable
+        point nearest ``near`` (the tactile sensors ask 30 times a second per pad)."""
         rope = self.scene.rope
-        s = np.arange(0.0, rope.total_length_m() + 1e-9, step_m)
+        lo, hi = 0.0, rope.total_length_m()
+        if near is not None:
+            pts, arc, _ = rope.centreline()
+            a, ab = pts[:-1], np.diff(pts, axis=0)
+            t = np.clip(np.einsum("ij,ij->i", near - a, ab)
+                        / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+            d = np.sum((a + ab * t[:, None] - near) ** 2, axis=1)
+            k = int(np.argmin(d))
+            s_c = arc[k] + t[k] * (arc[k + 1] - arc[k])
+            lo, hi = max(lo, s_c - span_m), min(hi, s_c + span_m)
+        s = np.arange(lo, hi + 1e-9, step_m)
         pts, radius = rope.smooth_axis(s)
         return s, pts, radius
 
     def _to_pad(self, pts: np.ndarray, which: str) -> np.ndarray:
         pos, quat = self._pad_frame(which)
-        return Rotation.from_quat(quat).inv().apply(pts - pos)
+        rot = np.reshape(p.getMatrixFromQuaternion(list(quat)), (3, 3))
+        return (pts - pos) @ rot
 
     def _pad_frame(self, which: str):
         return (self.scene.moving_body if which == "moving" else self.scene.fixed_body).pad_frame()
@@ -158,7 +172,7 @@ class GroundTruth:
 
     def cable_state(self) -> CableState:
         """True ``[y, theta, alpha]`` (DESIGN §3, docs/frames.md)."""
-        _, pts, _ = self._axis_samples(0.001)
+        _, pts, _ = self._axis_samples(0.001, near=self._pad_frame("moving")[0])
         local = self._to_pad(pts, "moving")
         k = int(np.argmin(local[:, 0] ** 2 + 4.0 * local[:, 2] ** 2
                           + np.where(np.abs(local[:, 1]) < 0.05, 0.0, 1.0)))
@@ -182,7 +196,7 @@ class GroundTruth:
         the pad footprint plus :data:`CONTACT_MARGIN_M`, where the cable is near the gel.
         """
         normal, friction = self._pad_forces(which)
-        _, pts, radius = self._axis_samples(0.0005)
+        _, pts, radius = self._axis_samples(0.0005, near=self._pad_frame(which)[0])
         local = self._to_pad(pts, which)
         lx, ly = self.geometry.size_m
         m = CONTACT_MARGIN_M
@@ -217,7 +231,7 @@ class GroundTruth:
         if not cps:
             return 0.0, (0.0, 0.0)
         _, quat = body.pad_frame()
-        inv = Rotation.from_quat(quat).inv()
+        rot = np.reshape(p.getMatrixFromQuaternion(list(quat)), (3, 3))
         normal = 0.0
         fric = np.zeros(3)
         for cp in cps:
@@ -225,7 +239,7 @@ class GroundTruth:
             # lateral friction impulses act on body B (the cable) along +dir; the pad (A)
             # gets the opposite, and the cable exerts on the pad what the pad gets
             fric -= cp[10] * np.asarray(cp[11]) + cp[12] * np.asarray(cp[13])
-        f = inv.apply(fric)
+        f = fric @ rot
         return float(normal), (float(f[0]), float(f[1]))
 
     # ---------------------------------------------------------------- plug and jack
