@@ -19,28 +19,17 @@ from cabletree.errors import HardwareError, SafetyError
 from cabletree.types import Pose
 
 pytest.importorskip("rtde_control")
-from peers.rtde_emulator import DASHBOARD_PORT, RTDE_PORT, SCRIPT_PORT, EmulatorProcess
+from peers.rtde_emulator import (
+    DASHBOARD_PORT,
+    RTDE_PORT,
+    SCRIPT_PORT,
+    EmulatorProcess,
+    ports_free,
+)
 
 HOST = "127.0.0.41"
 START_POSE = [0.3, 0.0, 0.4, 0.0, np.pi, 0.0]
 PERIOD_S = 0.008  # 125 Hz, the CB3 controller rate
-
-
-def ports_free(host: str) -> bool:
-    """Whether the three UR ports can be bound on ``host``."""
-    socks = []
-    try:
-        for port in (DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT):
-            s = socket.socket()
-            socks.append(s)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            s.bind((host, port))
-        return True
-    except OSError:
-        return False
-    finally:
-        for s in socks:
-            s.close()
 
 
 def start_emulator(host: str) -> EmulatorProcess:

@@ -17,8 +17,7 @@ pytest.importorskip("rtde_control")
 pytest.importorskip("dynamixel_sdk")
 
 from peers.dynamixel_emulator import DynamixelBus, Servo, wait_until
-from peers.rtde_emulator import EmulatorProcess
-from test_real_arm import ports_free
+from peers.rtde_emulator import EmulatorProcess, ports_free
 
 from cabletree.backends.real import RealBackend, open_real_backend
 from cabletree.backends.real.gripper import ADDR

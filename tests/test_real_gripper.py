@@ -206,9 +206,14 @@ def test_exhausted_budget_is_a_clear_error_and_the_gripper_holds(bus):
             g.width()
         assert time.monotonic() - t0 < 1.0  # bounded: 3 packet timeouts
         assert g.failed is not None
-        # safe state: the servo keeps its last goal and keeps holding
+        # safe state: the servo keeps its last goal and keeps holding; hold() (what a
+        # backend's safe stop calls) does not raise a second error for the dead bus
+        bus.drop_next(100)
+        g.hold()
         assert bus.read(1, ADDR.goal_position, 4) == goal_before
         assert bus.servos[1].mem[ADDR.torque_enable] == 1
+        with pytest.raises(HardwareError):  # a new target is still an error
+            g.command_width(0.03, 100.0)
     finally:
         g.shutdown()
 

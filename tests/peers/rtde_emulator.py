@@ -669,6 +669,23 @@ class Emulator:
         os._exit(0)
 
 
+def ports_free(host: str) -> bool:
+    """Whether the three UR ports can be bound on ``host`` (tests skip when not)."""
+    socks = []
+    try:
+        for port in (DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT):
+            s = socket.socket()
+            socks.append(s)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
+
+
 class EmulatorProcess:
     """Start the emulator in a child process and talk to its control port (for tests).
 

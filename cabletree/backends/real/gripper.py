@@ -214,6 +214,9 @@ class DynamixelGripper(Gripper):
         return cur, vel, pos
 
     def _send_width(self, width_m: float, current_ma: float) -> None:
+        if self.failed is not None and (width_m, current_ma) == (self.last_target_m,
+                                                                 self.last_current_ma):
+            return  # hold() after a bus failure: the servo already keeps this goal by itself
         units = max(1, round(current_ma / CURRENT_MA_PER_UNIT))
         if units != self._goal_current_units:
             self._write("goal current", 2, ADDR.goal_current, units)
