@@ -218,3 +218,43 @@ def test_wall_clock_keeps_deadlines_and_calls_keepalive():
     assert 0.1 - 1e-3 <= clock.now() - start < 0.2
     clock.reset()
     assert clock.now() < 0.01
+
+
+TREE_TO_JACK = """\
+cabletree: 1
+main: to_jack
+trees:
+  to_jack:
+    sequence:
+      name: go to the jack
+      memory: true
+      children:
+        - behaviour: MoveToJack
+          name: over the jack
+          params: {landmark: jack, offset_m: [0.0, 0.0, 0.0], speed_m_s: 0.01}
+"""
+
+
+def test_cli_run_protective_stop_exits_2_and_the_arm_stays_stopped(hardware_file, emulator):
+    tree = hardware_file.parent / "to_jack.yaml"
+    tree.write_text(TREE_TO_JACK)
+    n0 = len(emulator.state()["log"])
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cabletree.cli", "run", str(tree), "--backend", "real",
+         "--hardware", str(hardware_file)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        moving = wait_until(lambda: sum(e["cmd"] == "speedL"
+                                        for e in emulator.state()["log"][n0:]) >= 20, 30.0)
+        assert moving, "the tree never commanded the arm"
+        emulator.request("protective_stop")
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 2, err
+    assert f"UR robot at {HOST} is protective-stopped" in err
+    assert "Traceback" not in err
+    log = emulator.state()["log"][n0:]
+    assert sum(e["cmd"] == "speedL" and e["protective"] for e in log) <= 2
+    assert np.allclose(emulator.state()["twist"], 0.0)
