@@ -223,6 +223,16 @@ def test_a_safeguard_stop_is_a_safety_error(arm, emulator):
         arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
 
 
+def test_a_robot_stopped_before_connecting_is_refused(emulator):
+    emulator.request("clear")
+    emulator.request("protective_stop")
+    try:
+        with pytest.raises(SafetyError, match=f"{HOST} is protective-stopped"):
+            URArm(HOST, 125.0)
+    finally:
+        emulator.request("clear")
+
+
 def test_frozen_data_is_detected_as_stale(arm, emulator):
     # (the watchdog is armed first: arming waits for the controller's answer, which a hung
     # controller never gives; see URArm._arm_watchdog)

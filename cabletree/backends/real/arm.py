@@ -149,7 +149,13 @@ class URArm(Arm):
         self.period_s = 1.0 / (frequency_hz or 125.0)
         self.watchdog_min_hz = watchdog_min_hz
         self._watchdog_armed = False
-        self.check()
+        try:
+            self.check()  # e.g. a robot that is protective-stopped already
+        except (HardwareError, SafetyError):
+            self._disconnect()
+            self._control = self._receive = None
+            self._closed = True
+            raise
 
     def _arm_watchdog(self) -> None:
         # Armed with the first motion command, not at connect: opening the rest of the robot
