@@ -1,0 +1,1 @@
+"""Protocol emulators the real-backend tests talk to through the real client libraries."""
