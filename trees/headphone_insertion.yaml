@@ -17,6 +17,9 @@ trees:
           ports: {followed_m: "{followed_m}"}
         - behaviour: PlugFelt            # the cable may have ended without a plug
           name: plug in the grip
+        - behaviour: GraspCable          # squeeze the housing: it must not turn in the grip
+          name: squeeze the plug
+          params: {gripper: moving, current_ma: 800.0, min_object_width_m: 0.003}
         - behaviour: OpenGripper
           name: release the fixed gripper
           params: {gripper: fixed}

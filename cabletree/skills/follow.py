@@ -126,11 +126,13 @@ class FollowSkill:
         """Whether the latest estimates say the cable is about to slip out of the grip.
 
         Always False under the plain ``open-loop`` controller (the baseline without emergency
-        regrasps), and once about the cable's length has been slid (losing the imprint there
-        is the cable's end, not a fall).
+        regrasps), once about the cable's length has been slid (losing the imprint there
+        is the cable's end, not a fall) and once the plug has been felt.
         """
         if self.controller_name == "open-loop" or self._near_end():
             return False
+        if self.context.skill("plug").detected:
+            return False  # the housing in the grip reads unlike the cable: not a fall
         return self._about
 
     def _near_end(self) -> bool:

@@ -21,6 +21,11 @@ along +X of the sensor)::
 
 The tip in the TCP frame is ``c + s a`` with ``c = (0, y, 0)`` and ``a = (cos theta,
 sin theta, 0)``; the TCP rotation ``Ry(+90 deg) Rz(-theta)`` maps ``a`` to world ``-z``.
+:class:`AlignSkill` reaches it by turning about world z (the pin's heading to +x), then about
+world y (pin down), steering the measured pin direction rather than a full orientation: a
+round pin may turn freely about its own axis, and an arm driven through ZYX Euler angles (the
+simulated one) cannot follow an arbitrary rotation near the 90 deg pitch of every pin-down
+pose.
 """
 
 from __future__ import annotations
@@ -39,10 +44,14 @@ if TYPE_CHECKING:
     from cabletree.skills.context import RobotContext
     from cabletree.skills.tactile import TactileReader
 
-__all__ = ["AlignSkill", "InsertSkill", "PlugSkill", "tip_target"]
+__all__ = ["AlignSkill", "InsertSkill", "PlugSkill", "pin_direction", "tip_position", "tip_target"]
 
 HOVER_M = 0.004
 """Height of the pin's tip above the bore's top when aligned."""
+
+SEAT_TOLERANCE_M = 0.002
+"""A push stopped by the gel's shear this close to the full depth counts as seated (the
+housing resting on the jack's top stops it there)."""
 
 
 def _plug(context: RobotContext) -> PlugSpec:
@@ -50,9 +59,22 @@ def _plug(context: RobotContext) -> PlugSpec:
     return cable.plug if cable is not None and cable.plug is not None else PlugSpec()
 
 
+def pin_direction(tcp: Pose, theta_rad: float) -> np.ndarray:
+    """The plug axis (housing toward pin) in the world, for a plug at ``theta`` in the grip."""
+    rot = Rotation.from_rotvec([tcp.rx, tcp.ry, tcp.rz])
+    return rot.apply([math.cos(theta_rad), math.sin(theta_rad), 0.0])
+
+
+def tip_position(tcp: Pose, y_m: float, theta_rad: float, tip_distance_m: float) -> np.ndarray:
+    """World position of the pin's tip for a plug at ``(y, theta)`` in the grip."""
+    rot = Rotation.from_rotvec([tcp.rx, tcp.ry, tcp.rz])
+    axis = np.array([math.cos(theta_rad), math.sin(theta_rad), 0.0])
+    return tcp.position + rot.apply(np.array([0.0, y_m, 0.0]) + tip_distance_m * axis)
+
+
 def tip_target(jack: Pose, y_m: float, theta_rad: float, tip_distance_m: float,
-               hover_m: float = HOVER_M) -> Pose:
-    """The TCP pose that puts the pin's tip ``hover_m`` above the bore, pin pointing down.
+               hover_m: float = HOVER_M, rotation: Rotation | None = None) -> Pose:
+    """The TCP pose that puts the pin's tip ``hover_m`` above the bore.
 
     Args:
         jack: calibrated pose of the bore's top centre (bore axis +z).
@@ -60,11 +82,14 @@ def tip_target(jack: Pose, y_m: float, theta_rad: float, tip_distance_m: float,
         theta_rad: the plug axis' angle to sensor X, as measured.
         tip_distance_m: distance along the axis from the pad centre to the tip.
         hover_m: height of the tip above the bore's top.
+        rotation: the TCP rotation to keep (default ``Ry(90 deg) Rz(-theta)``, which points
+            the pin straight down).
 
     Returns:
         The TCP target pose.
     """
-    rot = Rotation.from_euler("y", math.pi / 2) * Rotation.from_euler("z", -theta_rad)
+    rot = rotation if rotation is not None else \
+        Rotation.from_euler("y", math.pi / 2) * Rotation.from_euler("z", -theta_rad)
     axis = np.array([math.cos(theta_rad), math.sin(theta_rad), 0.0])
     tip_local = np.array([0.0, y_m, 0.0]) + tip_distance_m * axis
     tip_world = np.array([jack.x, jack.y, jack.z + hover_m])
@@ -73,44 +98,117 @@ def tip_target(jack: Pose, y_m: float, theta_rad: float, tip_distance_m: float,
 
 
 class PlugSkill:
-    """Whether the plug is in the moving gripper (see the module docstring).
+    """Whether the plug is in the moving gripper, seated along the pad (module docstring).
+
+    The tactile detector fires as the housing's start reaches the pad centre. Two things a
+    real robot also measures then make the answer robust and the grip on the plug good:
+
+    - the finger opening must confirm it: the housing is thicker than the cable and pushes
+      the fingers apart (a detection without that is forgotten and the detector starts over;
+      the radius alone fired far from the plug after regrasps);
+    - the gripper keeps sliding ``seat_advance_m`` so the housing fills the pad (a housing
+      held on half the pad turned in the grip when the pin was turned down).
 
     Args:
         context: the robot.
+        seat_advance_m: how far to slide on after the housing's start reached the pad centre.
     """
 
-    def __init__(self, context: RobotContext):
+    def __init__(self, context: RobotContext, seat_advance_m: float = 0.008):
         self.context = context
         self.reader: TactileReader = context.skill("tactile.moving")
+        self.seat_advance_m = seat_advance_m
+        self.false_detections = 0
+        self._felt = False
+        self._detected_at_m: float | None = None
+        self.advance_m = 0.0
+        """How far the housing's start lies behind the pad centre (slid since detection)."""
+
+    def _opening_confirms(self) -> bool:
+        cable = self.context.config.cable
+        backend = self.context.backend
+        if cable is None or backend is None:
+            return True
+        plug = _plug(self.context)
+        threshold = cable.diameter_m + 0.5 * (plug.housing_diameter_m - cable.diameter_m)
+        return backend.moving_gripper.width() >= threshold
 
     def plug_felt(self, min_width_m: float | None = None) -> bool:
-        """True once the plug has been felt.
+        """True once the plug has been felt and the housing slid into the pad.
 
         Args:
             min_width_m: if given, also count any valid imprint at least this wide.
         """
-        if self.reader.plug.detected:
+        if self._felt:
             return True
+        slid = self.context.stats.follow_distance_m
+        if self._detected_at_m is None and self.reader.plug.detected:
+            if self._opening_confirms():
+                self._detected_at_m = slid
+            else:
+                self.false_detections += 1
+                self.reader.plug.reset()
+        if self._detected_at_m is not None:
+            self.advance_m = slid - self._detected_at_m
+            self._felt = self.advance_m >= self.seat_advance_m
+            return self._felt
         est = self.reader.latest
         return bool(min_width_m is not None and est.valid and est.width >= min_width_m)
+
+    @property
+    def detected(self) -> bool:
+        """The plug was felt (confirmed), though perhaps not yet slid into the pad."""
+        return self._detected_at_m is not None
+
+    def tip_distance_m(self) -> float:
+        """Distance along the plug axis from the pad centre to the pin's tip."""
+        plug = _plug(self.context)
+        return plug.housing_length_m + plug.length_m - self.advance_m
 
 
 class AlignSkill:
     """Turn the pin down and bring its tip over the bore, by touch (module docstring).
 
+    Phases: ``measure`` (the arm still: median of several valid estimates of the housing's
+    y and theta) -> ``heading`` (turn about world z until the pin points along +x) ->
+    ``point`` (turn about the horizontal axis that brings the pin straight down) ->
+    ``measure`` again (the plug can turn in the grip; a tilt left above ``max_angle_rad``
+    points again, up to ``max_rounds``) -> ``place`` (tip ``turn_height_m`` over the bore)
+    -> ``descend`` (straight down to the hover height). Turning happens with the TCP high
+    over the jack, so the sweeping pin meets nothing.
+
     Args:
         context: the robot.
+        turn_height_m: tip height over the bore while placing.
+        max_rounds: measure-and-point rounds before giving up.
     """
 
-    def __init__(self, context: RobotContext):
+    SAMPLES = 8
+    """Valid estimates per measurement (their median is used)."""
+    MAX_ABS_Y_M = 0.007
+    """Estimates further off the pad centre than this are not the housing (rejected)."""
+    TURN_GAIN_PER_S = 2.0
+    """Angular velocity per radian of pointing error."""
+    MAX_TURN_RAD_S = 0.5
+    """Angular speed bound while turning."""
+    POINTED_RAD = math.radians(0.3)
+    """Pointing error at which a turn ends."""
+
+    def __init__(self, context: RobotContext, turn_height_m: float = 0.02,
+                 max_rounds: int = 3):
         backend = context.backend
         assert backend is not None
         self.context = context
         self.backend = backend
         self.reader: TactileReader = context.skill("tactile.moving")
         self.motion = context.skill("motion")
+        self.plug = context.skill("plug")
+        self.period_s = 1.0 / context.config.control_rate_hz
+        self.turn_height_m = turn_height_m
+        self.max_rounds = max_rounds
         self.message = ""
         self.tilt_rad = math.nan
+        self.offset_m = math.nan
         self._jack = Pose()
         self._phase = ""
         self._samples: list[tuple[float, float]] = []
@@ -118,7 +216,7 @@ class AlignSkill:
         self._start_s = 0.0
         self._timeout_s = 10.0
         self._rounds = 0
-        self._theta_used = 0.0
+        self._last = (0.0, 0.0)
 
     def start(self, jack_pose: Pose, max_angle_rad: float = 0.09,
               timeout_s: float = 10.0) -> None:
@@ -128,54 +226,107 @@ class AlignSkill:
         self._timeout_s = timeout_s
         self._start_s = self.backend.clock.now()
         self._rounds = 0
+        self.tilt_rad = math.nan
         self._measure()
 
     def _measure(self) -> None:
+        self.backend.arm.stop()
         self._phase = "measure"
         self._samples = []
+        self.reader.poll()  # skip a frame taken while moving
         self.message = "measuring the plug in the grip"
+
+    def _place(self, phase: str, hover_m: float, speed_m_s: float) -> None:
+        y, theta = self._last
+        tcp = self.backend.arm.tcp_pose()
+        rot = Rotation.from_rotvec([tcp.rx, tcp.ry, tcp.rz])
+        target = tip_target(self._jack, y, theta, self.plug.tip_distance_m(), hover_m, rot)
+        self.motion.start_move(target, speed_m_s=speed_m_s, tolerance_m=1e-4, timeout_s=8.0)
+        self._phase = phase
+
+    def _turn(self, axis_error: np.ndarray) -> bool:
+        """Turn by the rotation vector ``axis_error``; True once it is small."""
+        angle = float(np.linalg.norm(axis_error))
+        if angle <= self.POINTED_RAD:
+            self.backend.arm.stop()
+            return True
+        rate = min(self.TURN_GAIN_PER_S * angle, self.MAX_TURN_RAD_S)
+        omega = axis_error / angle * rate
+        self.backend.arm.set_tcp_velocity([0.0, 0.0, 0.0, *omega], 2 * self.period_s)
+        return False
+
+    def _pointing_error(self) -> np.ndarray:
+        """Rotation vector (world) taking the pin's present direction to straight down."""
+        pin = pin_direction(self.backend.arm.tcp_pose(), self._last[1])
+        down = np.array([0.0, 0.0, -1.0])
+        cross = np.cross(pin, down)
+        sin, cos = float(np.linalg.norm(cross)), float(pin @ down)
+        if sin < 1e-9:
+            return np.zeros(3)
+        return cross / sin * math.atan2(sin, cos)
 
     def step(self) -> SkillStatus:
         """One control cycle."""
         if self.backend.clock.now() - self._start_s > self._timeout_s:
             self.motion.stop()
+            self.backend.arm.stop()
             self.message = f"alignment timed out in phase '{self._phase}'"
             return SkillStatus.FAILURE
         if self._phase == "measure":
-            est = self.reader.poll()
-            if est is not None and est.valid:
-                self._samples.append((est.y, est.theta))
-            if len(self._samples) < 5:
-                return SkillStatus.RUNNING
-            y, theta = np.median(np.array(self._samples), axis=0)
-            plug = _plug(self.context)
-            # the housing's start sits at the pad centre when the plug is felt
-            tip = plug.housing_length_m + plug.length_m
-            if self._rounds > 0:
-                # after turning, theta is the tilt of the pin away from vertical
-                self.tilt_rad = abs(float(theta - self._theta_used))
-                if self.tilt_rad <= self._max_angle:
-                    self.message = (f"aligned: tilt {math.degrees(self.tilt_rad):.1f} deg, "
-                                    f"offset {y * 1e3:.2f} mm")
-                    return SkillStatus.SUCCESS
-            self._theta_used = float(theta)
-            target = tip_target(self._jack, float(y), float(theta), tip)
-            self.motion.start_move(target, speed_m_s=0.03, tolerance_m=2e-4, timeout_s=8.0,
-                                   keep_orientation=False)
-            self._phase = "move"
-            self._rounds += 1
+            return self._step_measure()
+        if self._phase == "heading":
+            pin = pin_direction(self.backend.arm.tcp_pose(), self._last[1])
+            heading = math.atan2(pin[1], pin[0])
+            if self._turn(np.array([0.0, 0.0, -heading])):
+                self._phase = "point"
+            return SkillStatus.RUNNING
+        if self._phase == "point":
+            if self._turn(self._pointing_error()):
+                self._measure()
             return SkillStatus.RUNNING
         status = self.motion.step()
         if status == SkillStatus.FAILURE:
-            self.message = f"alignment move failed: {self.motion.message}"
+            self.message = f"alignment {self._phase} failed: {self.motion.message}"
             return SkillStatus.FAILURE
         if status == SkillStatus.SUCCESS:
-            self._measure()
+            if self._phase == "descend":
+                self.message = (f"aligned: tilt {math.degrees(self.tilt_rad):.1f} deg, "
+                                f"offset {self.offset_m * 1e3:.2f} mm")
+                return SkillStatus.SUCCESS
+            self._place("descend", HOVER_M, 0.01)
+        return SkillStatus.RUNNING
+
+    def _step_measure(self) -> SkillStatus:
+        est = self.reader.poll()
+        if est is not None and est.valid and abs(est.y) <= self.MAX_ABS_Y_M:
+            self._samples.append((est.y, est.theta))
+        if len(self._samples) < self.SAMPLES:
+            return SkillStatus.RUNNING
+        y, theta = (float(v) for v in np.median(np.array(self._samples), axis=0))
+        self._last = (y, theta)
+        if self._rounds == 0:
+            self._rounds = 1
+            self._phase = "heading"
+            return SkillStatus.RUNNING
+        down = np.array([0.0, 0.0, -1.0])
+        pin = pin_direction(self.backend.arm.tcp_pose(), theta)
+        self.tilt_rad = math.acos(float(np.clip(pin @ down, -1.0, 1.0)))
+        self.offset_m = y
+        if self.tilt_rad <= self._max_angle:
+            self._place("place", self.turn_height_m, 0.02)
+            return SkillStatus.RUNNING
+        if self._rounds >= self.max_rounds:
+            self.message = (f"plug still tilted {math.degrees(self.tilt_rad):.1f} deg after "
+                            f"{self._rounds} turns")
+            return SkillStatus.FAILURE
+        self._rounds += 1
+        self._phase = "point"
         return SkillStatus.RUNNING
 
     def stop(self) -> None:
         """Stop moving."""
         self.motion.stop()
+        self.backend.arm.stop()
 
 
 class InsertSkill:
@@ -202,19 +353,21 @@ class InsertSkill:
         self._d0: float | None = None
         self._d_limit = 0.0
 
-    def start(self, jack_pose: Pose, depth_m: float = 0.012, speed_m_s: float = 0.005,
+    def start(self, jack_pose: Pose, depth_m: float | None = None, speed_m_s: float = 0.005,
               max_force_n: float = 5.0, timeout_s: float = 10.0) -> None:
         """Begin pushing down by ``depth_m`` plus the hover height.
 
         Args:
             jack_pose: the bore (only its height is used: the plug is already over it).
-            depth_m: how deep the pin must go.
+            depth_m: how deep the pin must go (None: the plug's pin length).
             speed_m_s: descent speed.
             max_force_n: push-back that counts as jammed; felt as marker shear, with the
                 sensor's shear compliance taken as 0.1 mm of mean displacement per newton.
             timeout_s: give up after this long.
         """
         self._z0 = self.backend.arm.tcp_pose().z
+        if depth_m is None:
+            depth_m = _plug(self.context).length_m
         self._depth = depth_m + HOVER_M
         self._speed = speed_m_s
         self._start_s = self.backend.clock.now()
@@ -234,8 +387,15 @@ class InsertSkill:
                 self._d0 = est.friction_d
             elif est.friction_d - self._d0 > self._d_limit:
                 self.stop()
-                self.message = (f"jammed: marker shear rose by "
-                                f"{(est.friction_d - self._d0) * 1e3:.2f} mm")
+                descended = self._z0 - arm.tcp_pose().z
+                rise = (est.friction_d - self._d0) * 1e3
+                if descended >= self._depth - SEAT_TOLERANCE_M:
+                    # the housing met the jack's top: the pin is in to its length
+                    self.message = (f"seated: pushed {descended * 1e3:.1f} mm down, the "
+                                    f"housing stopped it (shear rose {rise:.2f} mm)")
+                    return SkillStatus.SUCCESS
+                self.message = (f"jammed {descended * 1e3:.1f} mm down: marker shear rose "
+                                f"by {rise:.2f} mm")
                 return SkillStatus.FAILURE
         descended = self._z0 - arm.tcp_pose().z
         if descended >= self._depth:

@@ -15,10 +15,11 @@ trees:
               duration_s: 15.0
               child:
                 behaviour: AlignPlug
+                params: {timeout_s: 14.0}
                 ports: {jack_pose: "{jack_pose}"}
           - timeout:
               duration_s: 15.0
               child:
                 behaviour: InsertPlug
-                params: {depth_m: 0.012, speed_m_s: 0.005}
+                params: {depth_m: 0.015, speed_m_s: 0.005}   # the pin's length: housing on the top
                 ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}
