@@ -41,7 +41,11 @@ def euler_rates(euler_zyx: np.ndarray, omega: np.ndarray) -> np.ndarray:
     cz, sz, cy, sy = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
     # omega = rate_yaw * ez + rate_pitch * Rz ey + rate_roll * Rz Ry ex
     m = np.array([[0.0, -sz, cz * cy], [0.0, cz, sz * cy], [1.0, 0.0, -sy]])
-    return np.linalg.solve(m, omega)
+    # Damped least squares: at pitch = +-90 deg (a tool pointing straight down along its x
+    # axis, as when a plug's pin is turned into a jack) yaw and roll turn about the same axis
+    # and a plain solve gives unbounded rates that throw the TCP around.
+    damping = 1e-3
+    return m.T @ np.linalg.solve(m @ m.T + damping * np.eye(3), omega)
 
 
 class SimArm(Arm):
