@@ -102,3 +102,18 @@ def test_a_frame_without_a_radius_breaks_the_run():
     assert not det.update(CableEstimate(valid=True, quality=1.0))  # nothing at the centre
     assert not det.update(_estimate(3.0e-3, 1.0, rng))
     assert det.update(_estimate(3.0e-3, 1.0, rng))
+
+
+def test_a_flattened_light_imprint_is_not_a_plug():
+    """At a light grip the cable's shallow profile reads flatter (larger radius), but its
+    imprint gets narrower, never wider: both must grow for the plug."""
+    rng = np.random.default_rng(7)
+    det = PlugDetector()
+    for _ in range(30):
+        det.update(_estimate(1.1e-3, 2.0, rng))
+    light = _estimate(1.1e-3, 0.4, rng)
+    flattened = CableEstimate(y=0.0, theta=0.0, contact_area=light.contact_area, quality=1.0,
+                              width=light.width, depth=light.depth, radius=2.5e-3, valid=True)
+    for _ in range(10):
+        assert not det.update(flattened)
+    assert det.baseline_width_m < 1.5e-3  # following the narrower imprint

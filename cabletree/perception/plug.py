@@ -46,14 +46,19 @@ class PlugParams:
         margin_m: ... and the baseline plus this. The defaults suit a 3.5 mm plug's housing
             (6 mm) on a 2.2 mm cable: over 0.3-3 N the simulated cable reads 0.86-1.5 mm,
             the housing 2.7-7 mm.
-        baseline_frames: good frames that set the initial baseline (their median).
-        confirm_frames: consecutive frames above the threshold needed (one noisy frame is not
-            a plug).
-        follow: weight of a new frame below the threshold in the running baseline.
+        width_ratio: ... and the width must exceed the cable's running width times this. At
+            the same load the housing's imprint is 1.3-1.7 times wider than the cable's; a
+            light grip flattens the cable's shallow profile (its fitted radius grows) while its
+            imprint gets narrower, so the two tests do not fail together.
+        baseline_frames: good frames that set the initial baselines (their median).
+        confirm_frames: consecutive frames above the thresholds needed (one noisy frame is
+            not a plug).
+        follow: weight of a new frame below the thresholds in the running baselines.
     """
 
     ratio: float = 1.6
     margin_m: float = 0.8e-3
+    width_ratio: float = 1.15
     baseline_frames: int = 8
     confirm_frames: int = 2
     follow: float = 0.05
@@ -71,9 +76,10 @@ class PlugDetector:
         self.reset()
 
     def reset(self) -> None:
-        """Start over: forget the baseline and any detection."""
-        self._first: deque[float] = deque(maxlen=self.params.baseline_frames)
+        """Start over: forget the baselines and any detection."""
+        self._first: deque[tuple[float, float]] = deque(maxlen=self.params.baseline_frames)
         self.baseline_m: float | None = None
+        self.baseline_width_m: float | None = None
         self._run = 0
         self.detected = False
 
@@ -83,6 +89,12 @@ class PlugDetector:
             return float("inf")
         b = self.baseline_m
         return max(self.params.ratio * b, b + self.params.margin_m)
+
+    def width_threshold_m(self) -> float:
+        """Width above which a frame counts (inf before the baseline is known)."""
+        if self.baseline_width_m is None:
+            return float("inf")
+        return self.params.width_ratio * self.baseline_width_m
 
     def update(self, estimate: CableEstimate) -> bool:
         """Feed one estimate.
@@ -96,15 +108,17 @@ class PlugDetector:
         if self.detected or not estimate.valid or estimate.quality <= 0.0:
             return self.detected
         r = imprint_radius(estimate)
-        if r <= 0.0:
+        w = float(estimate.width)
+        if r <= 0.0 or w <= 0.0:
             self._run = 0  # nothing measurable at the pad centre breaks a run of wide frames
             return False
-        if self.baseline_m is None:
-            self._first.append(r)
+        if self.baseline_m is None or self.baseline_width_m is None:
+            self._first.append((r, w))
             if len(self._first) == self.params.baseline_frames:
-                self.baseline_m = float(np.median(self._first))
+                self.baseline_m, self.baseline_width_m = (
+                    float(v) for v in np.median(np.asarray(self._first), axis=0))
             return False
-        if r > self.threshold_m():
+        if r > self.threshold_m() and w > self.width_threshold_m():
             self._run += 1
             if self._run >= self.params.confirm_frames:
                 self.detected = True
@@ -112,4 +126,5 @@ class PlugDetector:
             self._run = 0
             f = self.params.follow
             self.baseline_m = (1.0 - f) * self.baseline_m + f * r
+            self.baseline_width_m = (1.0 - f) * self.baseline_width_m + f * w
         return self.detected
