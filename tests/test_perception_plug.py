@@ -114,6 +114,7 @@ def test_a_flattened_light_imprint_is_not_a_plug():
     light = _estimate(1.1e-3, 0.4, rng)
     flattened = CableEstimate(y=0.0, theta=0.0, contact_area=light.contact_area, quality=1.0,
                               width=light.width, depth=light.depth, radius=2.5e-3, valid=True)
+    before = det.baseline_width_m
     for _ in range(10):
         assert not det.update(flattened)
-    assert det.baseline_width_m < 1.5e-3  # following the narrower imprint
+    assert det.baseline_width_m < before  # following the narrower imprint
