@@ -225,6 +225,7 @@ class CollectSettings:
         speed_m_s: constant x speed (the paper fitted at 0.025 m/s).
         kp_v_per_s: the P controller's gain on y.
         noise_m_s: half-width of its uniform noise (the paper: 0.01 m/s).
+        noise_hold_calls: arm cycles each noise value is held (1: a new value every cycle).
         max_trajectories: give up after this many trajectories.
         min_frames: trajectories with fewer frames are dropped (too short to differentiate).
         calibration_presses: ball presses recorded to calibrate the simulated sensor.
@@ -235,6 +236,7 @@ class CollectSettings:
     speed_m_s: float = 0.025
     kp_v_per_s: float = 2.0
     noise_m_s: float = 0.01
+    noise_hold_calls: int = 1
     max_trajectories: int = 40
     min_frames: int = 15
     calibration_presses: int = 30
@@ -330,7 +332,8 @@ def collect(cable: str, settings: CollectSettings, command: str = "",
                 return pipeline.estimate(frame)
 
             res = follow_stroke(backend, estimate, PController(
-                settings.kp_v_per_s, settings.noise_m_s, seed=traj_seed), grip, stroke, fall)
+                settings.kp_v_per_s, settings.noise_m_s, seed=traj_seed,
+                noise_hold_calls=settings.noise_hold_calls), grip, stroke, fall)
             line = (f"trajectory {i} (seed {traj_seed}): {len(res.state)} frames, "
                     f"travel {res.travel_m:.3f} m, ended by {res.reason}")
             if len(res.state) < settings.min_frames:

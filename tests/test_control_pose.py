@@ -112,3 +112,12 @@ def test_make_pose_controller_by_name():
         make_pose_controller("lqrr")
     with pytest.raises(UnknownNameError, match="needs a model"):
         make_pose_controller("lqr")
+
+
+def test_p_controller_noise_can_be_held_for_several_calls():
+    ctl = PController(0.0, 0.01, seed=3, noise_hold_calls=4)
+    vy = [ctl.command(np.zeros(3), 0.025)[1] for _ in range(12)]
+    assert vy[0] == vy[1] == vy[2] == vy[3] != vy[4]
+    assert vy[4] == vy[7] != vy[8]
+    with pytest.raises(ValueError, match="noise_hold_calls"):
+        PController(noise_hold_calls=0)

@@ -174,31 +174,38 @@ class PController:
         kp_v_per_s: Kp_v, (m/s of TCP y velocity) per metre of cable offset y.
         noise_m_s: half-width of the uniform noise N ~ U[-noise, noise] (0 disables it).
         seed: seed of the noise; :meth:`reset` restarts the same sequence.
+        noise_hold_calls: a new noise value is drawn every this many calls (1: every call;
+            at a 125 Hz arm rate, 4 holds it for one 30 Hz tactile frame).
     """
 
     name = "p"
 
-    def __init__(self, kp_v_per_s: float = 2.0, noise_m_s: float = 0.0, seed: int = 0):
+    def __init__(self, kp_v_per_s: float = 2.0, noise_m_s: float = 0.0, seed: int = 0,
+                 noise_hold_calls: int = 1):
         if not math.isfinite(kp_v_per_s) or not (math.isfinite(noise_m_s) and noise_m_s >= 0):
             raise ValueError(f"PController needs finite kp_v and noise >= 0, got "
                              f"{kp_v_per_s}, {noise_m_s}")
+        if noise_hold_calls < 1:
+            raise ValueError(f"noise_hold_calls must be >= 1, got {noise_hold_calls}")
         self.kp_v_per_s = kp_v_per_s
         self.noise_m_s = noise_m_s
         self.seed = seed
+        self.noise_hold_calls = int(noise_hold_calls)
         self.reset()
 
     def reset(self) -> None:
         """Restart the noise sequence from the seed."""
         self._rng = np.random.default_rng(self.seed)
         self.last_noise_m_s = 0.0
+        self._calls = 0
 
     def command(self, state: np.ndarray, speed_m_s: float) -> np.ndarray:
         """``[speed, Kp_v y + N, 0, 0, 0, 0]``."""
         y = _state(state)[0]
-        noise = float(self._rng.uniform(-self.noise_m_s, self.noise_m_s)) \
-            if self.noise_m_s > 0 else 0.0
-        self.last_noise_m_s = noise
-        return _planar_twist(speed_m_s, self.kp_v_per_s * y + noise)
+        if self.noise_m_s > 0 and self._calls % self.noise_hold_calls == 0:
+            self.last_noise_m_s = float(self._rng.uniform(-self.noise_m_s, self.noise_m_s))
+        self._calls += 1
+        return _planar_twist(speed_m_s, self.kp_v_per_s * y + self.last_noise_m_s)
 
 
 class LQRController:
