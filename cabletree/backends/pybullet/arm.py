@@ -62,6 +62,12 @@ class SimArm(Arm):
         self.body = body
         self.clock = clock
         self.client = body.client
+        # The TCP's rotation links are massless placeholders; with zero inertia the joint
+        # motors could not hold the orientation and the TCP tilted 5-20 deg whenever the arm
+        # accelerated with a cable in the grip. A small inertia makes the motors hold it.
+        for joint in MovingGripperBody.ARM_JOINTS[3:]:
+            p.changeDynamics(body.body, joint, localInertiaDiagonal=[1e-3] * 3,
+                             physicsClientId=body.client)
         self._twist = np.zeros(6)
         self._goal = np.zeros(6)
         self._accel = limits.max_linear_accel_m_s2
