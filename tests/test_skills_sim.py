@@ -99,7 +99,7 @@ def test_regrasp_hands_the_cable_to_the_fixed_gripper_and_grips_again():
         assert status == SkillStatus.SUCCESS, regrasp.message
         tcp = backend.arm.tcp_pose()
         fixed = backend.landmarks()["fixed_gripper"]
-        assert tcp.x - fixed.x == pytest.approx(0.04, abs=2e-3)
+        assert tcp.x - fixed.x == pytest.approx(regrasp.config.return_offset_m, abs=2e-3)
         assert backend.truth.held()
         assert backend.fixed_gripper.width() < 2 * ctx.config.cable.diameter_m
         # nothing slid through the moving gripper while it carried the cable back

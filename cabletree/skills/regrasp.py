@@ -45,7 +45,10 @@ class RegraspConfig:
         hold_current_ma: moving gripper current while carrying the cable back.
         fixed_current_ma: fixed gripper current when pinching.
         grip_current_ma: moving gripper current for the new grasp (as GraspCable's default).
-        return_offset_m: TCP x beside the fixed gripper's pad centre when handing over.
+        return_offset_m: TCP x beside the fixed gripper's pad centre when handing over
+            (pad edges 5 mm apart; at 40 mm the cable's earlier part, now a hanging loop,
+            bent the short stretch down ~18 mm at the fixed jaws, and the jaws yanked it up
+            when closing, forcing the moving fingers open).
         release_width_m: moving gripper opening above the cable's diameter while re-centring.
         move_speed_m_s: speed of the return and re-centring moves.
         settle_s: time the fingers must be still to count as settled.
@@ -60,7 +63,7 @@ class RegraspConfig:
     hold_current_ma = 600.0
     fixed_current_ma = 600.0
     grip_current_ma = 300.0
-    return_offset_m = 0.04
+    return_offset_m = 0.025
     release_width_m = 0.0005
     move_speed_m_s = 0.12
     settle_s = 0.15
