@@ -58,5 +58,8 @@ def test_open_loop_loses_the_cable_in_most_of_20_random_configurations():
             res = open_loop_follow(sim, speed_m_s=0.025, regrasps=True)
             fractions.append(res.followed_fraction)
             lost.append(res.lost)
+    print(f"open loop, 20 seeds: median followed fraction {np.median(fractions):.3f}, "
+          f"mean {np.mean(fractions):.3f}, lost in {sum(lost)} runs; "
+          f"{[round(f, 3) for f in fractions]}")
     assert sum(lost) > 10, f"lost in only {sum(lost)} of 20 runs"
     assert float(np.median(fractions)) <= 0.6
