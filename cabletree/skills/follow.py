@@ -17,12 +17,13 @@ through the fingers), FAILURE otherwise (the cable was dropped).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cabletree.control.conditions import FallCheck
+from cabletree.control.conditions import FallCheck, FallLimits
 from cabletree.control.grip import GripConfig, GripController
 from cabletree.control.model import load_default_model
 from cabletree.control.pose import PoseController, alpha_from_measurements, make_pose_controller
@@ -47,6 +48,13 @@ START_SQUEEZE_M = 1.0e-3
 LOST_FRAMES = 8
 """Consecutive frames without a valid imprint after which the cable counts as gone."""
 
+MAX_PLAUSIBLE_Y_M = 0.0075
+"""Half the pad's width: an estimate further off centre is a misreading, taken as invalid."""
+
+FALL_LIMITS = FallLimits(max_abs_y_m=0.004)
+"""About to fall at |y| >= 4 mm: at 5 mm the emergency regrasp, which carries the cable back
+to the fixed gripper, lost the cable over the pad's edge on the way."""
+
 
 class FollowSkill:
     """Slide along the cable under grip and pose control (see the module docstring).
@@ -63,7 +71,7 @@ class FollowSkill:
         self.backend = backend
         self.reader: TactileReader = context.skill("tactile.moving")
         self.grip = GripController(grip or GripConfig())
-        self.fall = FallCheck()
+        self.fall = FallCheck(FALL_LIMITS)
         self.fixed_pose = backend.landmarks().get("fixed_gripper", DEFAULT_FIXED_GRIPPER)
         self.period_s = 1.0 / context.config.control_rate_hz
         self.state = np.zeros(3)
@@ -154,6 +162,8 @@ class FollowSkill:
         tcp = arm.tcp_pose()
         est = self.reader.poll()
         if est is not None:
+            if est.valid and abs(est.y) > MAX_PLAUSIBLE_Y_M:
+                est = dataclasses.replace(est, valid=False)
             if est.valid:
                 alpha = alpha_from_measurements(tcp, est.y, self.fixed_pose)
                 self.state = np.array([est.y, est.theta, alpha])

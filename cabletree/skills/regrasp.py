@@ -8,11 +8,12 @@ is about to fall (``kind="emergency"``). One step per control cycle through thes
 3. ``return``: the moving gripper carries its part of the cable back beside the fixed
    gripper, placing the cable (by its measured offset y) on the fixed gripper's pad centre;
 4. ``close fixed``: the fixed gripper pinches the cable there;
-5. ``sense``: the fixed gripper's tactile sensor measures where the cable lies in it;
-6. ``release``: only if the cable lies far off the moving pad's centre: the moving gripper
-   opens a little;
-7. ``re-centre``: and moves across so the cable (as the fixed sensor saw it) runs through its
-   pad centre;
+5. ``sense``: once the dangling part has calmed, the moving sensor measures where the cable
+   lies in the moving pad (carrying the cable never re-centres it: friction drags it along);
+6. ``release``: only if the cable lies off the moving pad's centre: the moving gripper
+   opens a little (the fixed gripper, a few centimetres behind, keeps the cable in place);
+7. ``re-centre``: and moves across by the measured offset so the cable runs through its pad
+   centre;
 8. ``grip``: the moving gripper closes with the following grasp force; the follow skill
    starts a new grasp.
 
@@ -49,27 +50,30 @@ class RegraspConfig:
             (pad edges 5 mm apart; at 40 mm the cable's earlier part, now a hanging loop,
             bent the short stretch down ~18 mm at the fixed jaws, and the jaws yanked it up
             when closing, forcing the moving fingers open).
-        release_width_m: moving gripper opening above the cable's diameter while re-centring.
+        release_width_m: moving gripper opening above its grip width while re-centring.
         move_speed_m_s: speed of the return and re-centring moves.
         settle_s: time the fingers must be still to count as settled.
         calm_s: wait after the fixed gripper closes, before sensing.
         min_progress_m: a regrasp asked for before the cable has slid this far since the
             previous one fails at once (regrasping again would loop without progress).
         recentre_above_m: re-centre (release, move across, grip again) only when the cable
-            lies further than this from the moving pad's centre; closer, the pose controller
-            centres it while sliding and releasing would only risk dropping it.
+            lies further than this from the moving pad's centre (the moving sensor's reading
+            after the hand-over); sliding does not centre it: the pad drags the cable along.
+        max_recentre_rounds: sense/release/re-centre/grip rounds at most (the opened fingers
+            still drag the cable, which rests on the lower pad, part of the way).
     """
 
     hold_current_ma = 600.0
     fixed_current_ma = 600.0
     grip_current_ma = 300.0
     return_offset_m = 0.025
-    release_width_m = 0.0005
+    release_width_m = 0.002
     move_speed_m_s = 0.12
     settle_s = 0.15
     calm_s = 0.3
     min_progress_m = 0.005
-    recentre_above_m = 0.0025
+    recentre_above_m = 0.0015
+    max_recentre_rounds = 3
 
 
 class RegraspSkill:
@@ -89,8 +93,6 @@ class RegraspSkill:
         self.fixed = context.skill("gripper.fixed")
         self.motion = context.skill("motion")
         self.follow = context.skill("follow")
-        self.fixed_reader = context.skill("tactile.fixed") if "fixed" in backend.sensors \
-            else None
         self.fixed_pose = backend.landmarks().get("fixed_gripper", DEFAULT_FIXED_GRIPPER)
         self.message = ""
         self.kind = "regular"
@@ -99,8 +101,9 @@ class RegraspSkill:
         self._phase_start = 0.0
         self._timeout_s = math.inf
         self._start_s = 0.0
-        self._fixed_y = 0.0
+        self._moving_y = 0.0
         self._recentre = False
+        self._rounds = 1
         self._stalled = False
         self._last_slid: float | None = None
 
@@ -147,6 +150,7 @@ class RegraspSkill:
              self.moving.step),
         ]
         self._index = -1
+        self._rounds = 1
         self._advance()
 
     def step(self) -> SkillStatus:
@@ -172,6 +176,13 @@ class RegraspSkill:
             return SkillStatus.FAILURE
         if status == SkillStatus.SUCCESS:
             if self._index + 1 >= len(self._phases):
+                if self._recentre and self._rounds < self.config.max_recentre_rounds:
+                    # the opened fingers still drag the cable resting on the lower pad part
+                    # of the way: measure again and re-centre what is left
+                    self._rounds += 1
+                    self._index = [name for name, _, _ in self._phases].index("sense") - 1
+                    self._advance()
+                    return SkillStatus.RUNNING
                 self._index = -1
                 self.follow.new_grasp()
                 self.message = f"{self.kind} regrasp done"
@@ -205,31 +216,30 @@ class RegraspSkill:
         starter()
 
     def _start_sense(self) -> None:
-        self._fixed_y = 0.0
+        self._moving_y = 0.0
         self._recentre = False
-        if self.fixed_reader is not None:
-            self.fixed_reader.reset()
+        self.follow.reader.poll()
+
 
     def _sense(self) -> SkillStatus:
-        """Wait for a valid estimate from the fixed sensor (or go on without one)."""
-        if self.fixed_reader is None:
-            return SkillStatus.SUCCESS
+        """Wait for the swing to calm, then read where the cable lies in the moving pad."""
         if self.backend.clock.now() - self._phase_start < self.config.calm_s:
             return SkillStatus.RUNNING  # let the dangling part's swing die down first
-        est = self.fixed_reader.poll()
-        if est is not None and est.valid:
-            self._fixed_y = est.y
-            offset = self._fixed_y - (self.backend.arm.tcp_pose().y - self.fixed_pose.y)
-            self._recentre = abs(offset) > self.config.recentre_above_m
+        est = self.follow.reader.poll()
+        if est is not None and est.valid and abs(est.y) < 0.0075:
+            self._moving_y = est.y
+            self._recentre = abs(est.y) > self.config.recentre_above_m
             return SkillStatus.SUCCESS
         if self.backend.clock.now() - self._phase_start > self.config.calm_s + 0.5:
             return SkillStatus.SUCCESS  # no imprint: keep the grip as it is
         return SkillStatus.RUNNING
 
     def _start_recentre(self) -> None:
+        # With the fixed gripper pinching the cable a few centimetres behind, the opened
+        # fingers leave it where the moving sensor last saw it: centre the pad on that line.
         tcp = self.backend.arm.tcp_pose()
-        target = Pose(tcp.x, self.fixed_pose.y + self._fixed_y, tcp.z, tcp.rx, tcp.ry, tcp.rz)
-        self.motion.start_move(target, speed_m_s=0.02, timeout_s=5.0)
+        target = Pose(tcp.x, tcp.y + self._moving_y, tcp.z, tcp.rx, tcp.ry, tcp.rz)
+        self.motion.start_move(target, speed_m_s=0.01, tolerance_m=1e-4, timeout_s=5.0)
 
 
 register_skill("regrasp", RegraspSkill)
