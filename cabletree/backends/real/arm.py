@@ -214,14 +214,16 @@ class URArm(Arm):
         if self.fault is not None:
             raise SafetyError(f"UR robot at {self.host}: refusing to move after a fault: "
                               f"{self.fault}")
-        c, r = self._control, self._receive
+        # No locals bound to the ur_rtde objects here: a raised fault's traceback would keep
+        # them alive past close(), and their destructor (which disconnects again, and can
+        # block for seconds on a dead link) would then run at some random garbage collection.
         # The receive interface first: it does not reconnect by itself, so it reports a lost
         # link reliably, while the control interface may be reconnecting in its own thread.
-        if not (r.isConnected() and c.isConnected()):
+        if not (self._receive.isConnected() and self._control.isConnected()):
             self._link_ok = False
             self._raise_fault(HardwareError(f"UR robot at {self.host}: lost the RTDE "
                                             f"connection"))
-        stamp = r.getTimestamp()
+        stamp = self._receive.getTimestamp()
         wall = time.monotonic()
         if stamp > self._last_stamp:
             self._last_stamp, self._last_stamp_wall = stamp, wall
@@ -230,22 +232,22 @@ class URArm(Arm):
             self._raise_fault(HardwareError(
                 f"UR robot at {self.host}: no fresh data for {wall - self._last_stamp_wall:.3f} "
                 f"s (controller timestamp stuck at {stamp:.3f} s)"))
-        if r.isEmergencyStopped():
+        if self._receive.isEmergencyStopped():
             self._raise_fault(SafetyError(f"UR robot at {self.host} is emergency-stopped"))
-        if r.isProtectiveStopped():
+        if self._receive.isProtectiveStopped():
             self._raise_fault(SafetyError(
                 f"UR robot at {self.host} is protective-stopped (collision or limit); clear it on "
                 f"the pendant and restart"))
-        mode = r.getSafetyMode()
+        mode = self._receive.getSafetyMode()
         if mode not in _OK_SAFETY_MODES:
             self._raise_fault(SafetyError(f"UR robot at {self.host}: safety mode "
                                           f"{SAFETY_MODES.get(mode, mode)}"))
-        if not c.isProgramRunning():
+        if not self._control.isProgramRunning():
             self._raise_fault(HardwareError(
                 f"UR robot at {self.host}: the control script stopped (watchdog expired, or "
                 f"stopped from the pendant)"))
         if self._watchdog_armed:
-            self._guard("kicking the watchdog", c.kickWatchdog)
+            self._guard("kicking the watchdog", lambda: self._control.kickWatchdog())
 
     # ------------------------------------------------------------------ hooks
 
@@ -297,9 +299,8 @@ class URArm(Arm):
         self.check()
         self._arm_watchdog()
         target = pose.to_array()
-        c = self._control
         self._moving = True
-        if not self._guard("moveL", lambda: c.moveL([float(v) for v in target],
+        if not self._guard("moveL", lambda: self._control.moveL([float(v) for v in target],
                                                     float(speed_m_s), float(accel_m_s2), True)):
             self._moving = False
             self.check()
@@ -313,13 +314,14 @@ class URArm(Arm):
             while True:
                 time.sleep(self.period_s)
                 self.check()
-                running = self._guard("reading the moveL progress", lambda: c.
-                                      getAsyncOperationProgressEx().isAsyncOperationRunning())
+                running = self._guard("reading the moveL progress", lambda: self.
+                                      _control.getAsyncOperationProgressEx()
+                                      .isAsyncOperationRunning())
                 elapsed = time.monotonic() - t0
                 if not running and elapsed > 2 * self.period_s:
                     break
                 if elapsed > budget:
-                    c.stopL(self.limits.max_linear_accel_m_s2 * 4)
+                    self._control.stopL(self.limits.max_linear_accel_m_s2 * 4)
                     raise HardwareError(f"UR robot at {self.host}: moveL did not finish within "
                                         f"{budget:.1f} s")
         finally:
