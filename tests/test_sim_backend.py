@@ -195,7 +195,7 @@ def test_gui_without_display_falls_back_to_direct(monkeypatch, capsys):
 def test_bench_speed_cli_prints_json(capsys):
     from cabletree.cli import main
 
-    assert main(["bench", "speed", "--duration", "0.5", "--json"]) == 0
+    assert main(["bench", "speed", "--duration", "0.5", "--no-tactile", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["real_time_factor"] > 0 and out["steps_per_s"] > 0
     assert out["sim_time_s"] == pytest.approx(0.5, abs=0.01)
