@@ -6,6 +6,12 @@ beginning; the cable leaves it along +x through the moving gripper (TCP at
 (calibrated; the true pose may carry a seeded error). Every :meth:`SimBackend.reset` rebuilds
 the scene from scratch, so the same seed gives a bit-identical run.
 
+The fixed gripper grips by a weld (``gripper.py``): opening it releases the cable, closing it
+takes whatever cable lies between its fingers within 6 mm beyond its pad along x. To feed the
+cable to it for a regrasp, bring the moving TCP to x <= 0.025 m (pads edge to edge,
+:data:`~cabletree.backends.pybullet.scripted.FEED_TCP_X_M`): the cable leaving the moving pads
+then lies in the fixed jaws.
+
 Random initial configuration (seeded): the cable's natural shape (rest curvature of random
 magnitude, direction and twist rate along the cable, plus per-node noise), the cable's offset
 and angle in the moving gripper, and a swing of the dangling part. Curvature is what makes a

@@ -89,8 +89,8 @@ class Rope:
         spec: the cable.
         start: world position of the cable's beginning.
         options: numerical choices.
-        fixed_base: the first segment is fixed in the world (the fixed gripper's grip); a free
-            cable (``False``) is used by the friction tests.
+        fixed_base: the first segment is fixed in the world (a clamp, as in the beam test);
+            the backend uses a free cable held by the fixed gripper's weld.
         time_step_s: the physics step (stiff cables get more rotational inertia, see
             :attr:`inertia_scale`).
     """
