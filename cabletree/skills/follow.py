@@ -26,7 +26,12 @@ import numpy as np
 from cabletree.control.conditions import FallCheck, FallLimits
 from cabletree.control.grip import GripConfig, GripController
 from cabletree.control.model import load_default_model
-from cabletree.control.pose import PoseController, alpha_from_measurements, make_pose_controller
+from cabletree.control.pose import (
+    LQRController,
+    PoseController,
+    alpha_from_measurements,
+    make_pose_controller,
+)
 from cabletree.skills.context import SkillStatus, register_skill
 from cabletree.types import Pose
 
@@ -47,6 +52,11 @@ START_SQUEEZE_M = 1.0e-3
 
 LOST_FRAMES = 8
 """Consecutive frames without a valid imprint after which the cable counts as gone."""
+
+MAX_PHI_RAD = math.radians(30.0)
+"""Bound on the LQR's pulling angle: just after a regrasp (the cable bent across the short
+stretch from the fixed gripper) the gain asked for 60 deg, dragging the cable sideways off the
+pad instead of sliding along it."""
 
 MAX_PLAUSIBLE_Y_M = 0.0075
 """Half the pad's width: an estimate further off centre is a misreading, taken as invalid."""
@@ -102,9 +112,10 @@ class FollowSkill:
         cfg = self.context.config
         name = controller or cfg.controller
         if self.controller is None or name != self.controller_name:
-            gain = load_default_model().K if name == "lqr" else None
-            self.controller = make_pose_controller(name, gain=gain, noise_m_s=0.0,
-                                                   seed=cfg.seed)
+            if name == "lqr":
+                self.controller = LQRController(load_default_model().K, max_phi_rad=MAX_PHI_RAD)
+            else:
+                self.controller = make_pose_controller(name, noise_m_s=0.0, seed=cfg.seed)
             self.controller_name = name
         self.speed_m_s = cfg.speed_m_s if speed_m_s is None else speed_m_s
         self.max_travel_m = max_travel_m
