@@ -107,3 +107,25 @@ def test_regrasp_hands_the_cable_to_the_fixed_gripper_and_grips_again():
         # asking again without progress is refused instead of looping
         regrasp.start("emergency")
         assert regrasp.step() == SkillStatus.FAILURE and "refused" in regrasp.message
+
+
+@pytest.mark.slow
+def test_headphone_demo_follows_to_the_plug_and_seats_it():
+    """End to end (minutes): the shipped headphone tree on the sim, judged by the sim's truth."""
+    from cabletree.backends.pybullet import SimBackend
+    from cabletree.runner import run_tree
+    from cabletree.tree_loader import load_trees
+
+    tree_file = Path(__file__).resolve().parent.parent / "trees" / "headphone_insertion.yaml"
+    spec = load_cable("headphone")
+    context = RobotContext(None, RunConfig(controller="lqr", cable=spec, seed=0))
+    root = load_trees(tree_file).build(context, None)
+    with SimBackend(spec, seed=0) as backend:
+        context.backend = backend
+        result = run_tree(root, context, max_time_s=240.0, tree_name="headphone_insertion")
+        plug = backend.truth.plug_state()
+    assert result.plug_detected, result
+    # felt at the plug, not somewhere along the cable
+    assert result.followed_fraction is not None and result.followed_fraction > 0.9
+    assert result.status == "success", result
+    assert result.inserted is True and plug.seated, plug
