@@ -45,7 +45,8 @@ DEFAULT_FIXED_GRIPPER = Pose(0.0, 0.0, 0.30)
 """docs/frames.md's fixed-gripper pose, for backends without a calibrated landmark."""
 
 END_FRACTION = 0.9
-"""Share of the cable's length slid after which losing the imprint means "the end"."""
+"""Share of the followable length (the cable beyond the first grasp) slid after which losing
+the imprint means "the end"."""
 
 START_SQUEEZE_M = 1.0e-3
 """How far inside the fingers' resting width on the cable the width target starts."""
@@ -97,6 +98,7 @@ class FollowSkill:
         self._last_t = 0.0
         self._last_x = 0.0
         self._stroke_start_x = 0.0
+        self._first_grasp_x_m: float | None = None
 
     # ------------------------------------------------------------------ protocol
 
@@ -128,6 +130,8 @@ class FollowSkill:
         self._next_grip = now
         self._last_t = now
         self._last_x = self.backend.arm.tcp_pose().x
+        if self._first_grasp_x_m is None:
+            self._first_grasp_x_m = self._last_x - self.fixed_pose.x
         self._active = True
         self.message = f"following with {name} at {self.speed_m_s:g} m/s"
 
@@ -156,8 +160,11 @@ class FollowSkill:
 
     def _near_end(self) -> bool:
         cable = self.context.config.cable
-        return cable is not None and \
-            self.context.stats.follow_distance_m >= END_FRACTION * cable.length_m
+        if cable is None:
+            return False
+        # what can pass through the fingers: the cable beyond the first grasp
+        followable = cable.length_m - (self._first_grasp_x_m or 0.0)
+        return self.context.stats.follow_distance_m >= END_FRACTION * followable
 
     @property
     def followed_m(self) -> float:
