@@ -59,6 +59,12 @@ MAX_PHI_RAD = math.radians(30.0)
 stretch from the fixed gripper) the gain asked for 60 deg, dragging the cable sideways off the
 pad instead of sliding along it."""
 
+REACH_MARGIN_M = 0.01
+"""Distance kept from the arm's workspace limit along +x."""
+
+END_OVERSHOOT_M = 0.02
+"""Travel beyond the cable's computed end allowed for (the cable stretches and slips)."""
+
 MAX_PLAUSIBLE_Y_M = 0.0075
 """Half the pad's width: an estimate further off centre is a misreading, taken as invalid."""
 
@@ -166,6 +172,28 @@ class FollowSkill:
         followable = cable.length_m - (self._first_grasp_x_m or 0.0)
         return self.context.stats.follow_distance_m >= END_FRACTION * followable
 
+    def remaining_m(self) -> float:
+        """Cable still to slide through the fingers, from the cable's length (inf if unknown)."""
+        cable = self.context.config.cable
+        if cable is None:
+            return math.inf
+        return cable.length_m - (self._first_grasp_x_m or 0.0) - \
+            self.context.stats.follow_distance_m
+
+    def reach_m(self) -> float:
+        """Travel from the fixed gripper the arm can reach along +x (its workspace limit)."""
+        limits = getattr(self.backend.arm, "limits", None)
+        if limits is None:
+            return self.max_travel_m
+        return float(limits.workspace_max[0]) - self.fixed_pose.x - REACH_MARGIN_M
+
+    def end_within_reach(self) -> bool:
+        """Whether the cable's end passes the fingers before the arm's reach: then a regular
+        regrasp at the workspace bound would only carry a short tail back (it slipped out on
+        the way), and following on finishes the cable."""
+        tcp = self.backend.arm.tcp_pose()
+        return self.remaining_m() + END_OVERSHOOT_M < self.reach_m() - (tcp.x - self.fixed_pose.x)
+
     @property
     def followed_m(self) -> float:
         """Cable slid through the fingers so far, as the robot measures it (TCP travel)."""
@@ -191,7 +219,8 @@ class FollowSkill:
                 return self._lost()
         self._grip_cycle(now)
         stats = self.context.stats
-        if tcp.x - self.fixed_pose.x >= self.max_travel_m:
+        bound = self.reach_m() if self.end_within_reach() else self.max_travel_m
+        if tcp.x - self.fixed_pose.x >= bound:
             arm.stop()
             self.message = "at the workspace bound"
         else:

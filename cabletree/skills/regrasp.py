@@ -18,8 +18,10 @@ is about to fall (``kind="emergency"``). One step per control cycle through thes
    starts a new grasp.
 
 A regrasp asked for before the cable has slid ``min_progress_m`` since the previous one fails
-at once: regrasping in place again and again would never end. Each phase has a time limit;
-any failure (a gripper that closes on nothing, a move that does
+at once: regrasping in place again and again would never end. A regular regrasp also fails at
+once, leaving the follow skill sliding on, when the cable's end passes the fingers within the
+arm's reach (:meth:`FollowSkill.end_within_reach`): carried back, the short tail slipped out.
+Each phase has a time limit; any failure (a gripper that closes on nothing, a move that does
 not arrive) ends the regrasp with FAILURE and a message saying which phase.
 """
 
@@ -105,6 +107,7 @@ class RegraspSkill:
         self._recentre = False
         self._rounds = 1
         self._stalled = False
+        self._end_near = False
         self._last_slid: float | None = None
 
     def start(self, kind: str = "regular", timeout_s: float = 20.0) -> None:
@@ -116,6 +119,9 @@ class RegraspSkill:
         """
         self.kind = kind
         self._timeout_s = timeout_s
+        self._end_near = kind == "regular" and self.follow.end_within_reach()
+        if self._end_near:
+            return  # keep following: the cable ends within the arm's reach
         slid = self.context.stats.follow_distance_m
         self._stalled = (self._last_slid is not None
                          and slid - self._last_slid < self.config.min_progress_m)
@@ -155,6 +161,10 @@ class RegraspSkill:
 
     def step(self) -> SkillStatus:
         """One control cycle of the current phase."""
+        if self._end_near:
+            self.message = ("no regular regrasp: the cable's end passes the fingers within the "
+                            "arm's reach; following on")
+            return SkillStatus.FAILURE
         if self._stalled:
             self._stalled = False
             self.message = (f"{self.kind} regrasp refused: the cable slid less than "
