@@ -49,6 +49,12 @@ __all__ = ["AlignSkill", "InsertSkill", "PlugSkill", "pin_direction", "tip_posit
 HOVER_M = 0.004
 """Height of the pin's tip above the bore's top when aligned."""
 
+SLOW_M = 0.008
+"""The last stretch of the push, taken at :data:`SLOW_M_S` so the seat is felt in time."""
+
+SLOW_M_S = 0.001
+"""Descent speed over the last :data:`SLOW_M` of the push."""
+
 SEAT_TOLERANCE_M = 0.002
 """A push stopped by the gel's shear this close to the full depth counts as seated (the
 housing resting on the jack's top stops it there)."""
@@ -336,12 +342,21 @@ class InsertSkill:
         context: the robot.
     """
 
+    TURN_GAIN_PER_S = 2.0
+    """Angular velocity per radian of the pin's tilt, while pushing."""
+    TURN_STOP_RAD = math.radians(1.0)
+    """Near the full depth, the plug turning this much in the grip means the housing sits on
+    the jack (the sim's jack lets a pin pushed on through its walls)."""
+    MAX_TURN_RAD_S = 0.2
+    """Angular speed bound while pushing."""
+
     def __init__(self, context: RobotContext):
         backend = context.backend
         assert backend is not None
         self.context = context
         self.backend = backend
         self.reader: TactileReader = context.skill("tactile.moving")
+        self.plug = context.skill("plug")
         self.period_s = 1.0 / context.config.control_rate_hz
         self.message = ""
         self._active = False
@@ -373,6 +388,7 @@ class InsertSkill:
         self._start_s = self.backend.clock.now()
         self._timeout_s = timeout_s
         self._d0 = None
+        self._thetas: list[float] = []
         self._d_limit = max_force_n * 1e-4
         self._active = True
         self.message = f"inserting {depth_m * 1e3:.1f} mm"
@@ -382,6 +398,18 @@ class InsertSkill:
         arm = self.backend.arm
         now = self.backend.clock.now()
         est = self.reader.poll()
+        if est is not None and est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M:
+            self._thetas.append(est.theta)
+            descended = self._z0 - arm.tcp_pose().z
+            if len(self._thetas) > 6 and descended >= self._depth - SLOW_M:
+                turned = abs(est.theta - float(np.median(self._thetas[:-1])))
+                if turned > self.TURN_STOP_RAD:
+                    # the housing met the jack's top and tips the plug in the grip
+                    self.stop()
+                    self.message = (f"seated: pushed {descended * 1e3:.1f} mm down, the "
+                                    f"housing stopped it (the plug turned "
+                                    f"{math.degrees(turned):.1f} deg in the grip)")
+                    return SkillStatus.SUCCESS
         if est is not None and est.valid:
             if self._d0 is None:
                 self._d0 = est.friction_d
@@ -406,8 +434,35 @@ class InsertSkill:
             self.stop()
             self.message = f"insertion timed out after {descended * 1e3:.1f} mm"
             return SkillStatus.FAILURE
-        arm.set_tcp_velocity([0.0, 0.0, -self._speed, 0.0, 0.0, 0.0], 2 * self.period_s)
+        arm.set_tcp_velocity(self._twist(), 2 * self.period_s)
         return SkillStatus.RUNNING
+
+    def _twist(self) -> np.ndarray:
+        """Down at the insertion speed, turning about the pin's tip to keep the pin upright.
+
+        The gel sees the plug turn in the grip as the pin rubs on the bore (the housing can
+        pivot between the pads); steering the measured pin direction back to vertical about
+        the tip keeps the pin from wedging instead of pushing it sideways.
+        """
+        descended = self._z0 - self.backend.arm.tcp_pose().z
+        speed = self._speed if descended < self._depth - SLOW_M else min(self._speed, SLOW_M_S)
+        twist = np.array([0.0, 0.0, -speed, 0.0, 0.0, 0.0])
+        est = self.reader.latest
+        if not (est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M):
+            return twist
+        tcp = self.backend.arm.tcp_pose()
+        pin = pin_direction(tcp, est.theta)
+        down = np.array([0.0, 0.0, -1.0])
+        cross = np.cross(pin, down)
+        sin = float(np.linalg.norm(cross))
+        if sin < 1e-6:
+            return twist
+        angle = math.atan2(sin, float(pin @ down))
+        omega = cross / sin * min(self.TURN_GAIN_PER_S * angle, self.MAX_TURN_RAD_S)
+        tip = tip_position(tcp, est.y, est.theta, self.plug.tip_distance_m())
+        twist[:3] += np.cross(omega, tcp.position - tip)  # the TCP's velocity turning about the tip
+        twist[3:] = omega
+        return twist
 
     def stop(self) -> None:
         """Stop the arm."""
