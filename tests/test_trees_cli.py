@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -40,15 +38,18 @@ def test_list_text(capsys):
         assert f"\n{name} (" in f"\n{out}"
 
 
-def test_run_refuses_a_tree_whose_skills_are_missing_before_opening_the_robot():
-    out = subprocess.run([sys.executable, "-m", "cabletree.cli", "run", "trees/follow_cable.yaml",
-                          "--backend", "real"], capture_output=True, text=True, timeout=120,
-                         stdin=subprocess.DEVNULL)
-    assert out.returncode == 2
-    assert "Traceback" not in out.stderr
+def test_run_refuses_a_tree_whose_skills_are_missing_before_opening_the_robot(
+        capsys, monkeypatch):
+    from cabletree.skills import context as skill_context
+
+    skill_context.available_skills()  # every skill module imported (they register once)
+    monkeypatch.delitem(skill_context.SKILL_FACTORIES, "follow")
+    assert main(["run", "trees/follow_cable.yaml", "--backend", "real"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
     # The real backend would have needed --hardware: the tree was refused first.
-    assert "needs skill 'follow', which is not available yet" in out.stderr
-    assert "hardware" not in out.stderr
+    assert "needs skill 'follow', which is not available yet" in err
+    assert "hardware" not in err
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -67,7 +68,7 @@ def test_run_user_errors_exit_2(tmp_path, capsys, argv, message):
 def patched_backend(monkeypatch):
     opened = []
 
-    def open_backend(kind, cable=None, seed=0, gui=False, hardware=None):
+    def open_backend(kind, cable=None, seed=0, gui=False, hardware=None, sim_options=None):
         backend = KinematicBackend(cable)
         opened.append((kind, seed, backend))
         return backend

@@ -180,9 +180,12 @@ def test_run_with_a_log_writes_ticks_and_summary(load_tree, kinematic_context, t
     assert math.isclose(contents.ticks[-1]["t"], result.sim_time_s, abs_tol=1e-9)
 
 
-def test_skill_backed_behaviours_refuse_to_build_for_a_run(tmp_path):
+def test_behaviours_whose_skill_is_missing_refuse_to_build_for_a_run(tmp_path, monkeypatch):
+    from cabletree.skills import context as skill_context
     from cabletree.tree_loader import load_trees
 
+    skill_context.available_skills()  # every skill module imported (they register once)
+    monkeypatch.delitem(skill_context.SKILL_FACTORIES, "follow")
     context = RobotContext(None, RunConfig())
     with pytest.raises(TreeError) as info:
         load_trees("trees/follow_cable.yaml").build(context)
