@@ -68,6 +68,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="find markers at full resolution (1) or half (2) (default 2)")
     parser.add_argument("--save-calibration", metavar="FILE",
                         help="also write the calibration to FILE (.npz)")
+    parser.add_argument("--sim-follows", type=int, default=0,
+                        help="also follow a headphone cable to its plug N times in the "
+                             "simulator (LQR, tactile only) and score the plug detector there "
+                             "(default 0)")
+    parser.add_argument("--sim-follow-length-m", type=float, default=0.35,
+                        help="length of that headphone cable (default 0.35: one stroke)")
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -301,6 +307,8 @@ def run(args: argparse.Namespace) -> dict:
         keep: list[np.ndarray] = []
         scored = _accuracy(renderer, pipeline, args, keep)
         plug = _plug_sweeps(renderer, pipeline, args) if args.plug_sweeps else {}
+        if args.sim_follows:
+            plug.update(_sim_follows(args))
         times, cpu_times = _timing(pipeline, keep, args.timing_frames)
     finally:
         cv2.setNumThreads(threads)
@@ -343,6 +351,72 @@ def run(args: argparse.Namespace) -> dict:
     }
 
 
+def _sim_follows(args: argparse.Namespace) -> dict:
+    """Follow a headphone cable to its plug in the sim; where did the detector fire?
+
+    The robot side is the real one (skills: grasp, then the LQR follower on tactile estimates
+    feeding the plug detector); only the scoring reads the simulator's truth: the arc distance
+    from the moving pad's centre to the housing's start when the detector fired (error), a
+    detection with the housing still more than 5 mm ahead (false), the housing passing 5 mm
+    beyond the pad centre unfelt (missed), or the cable lost before the plug (not reached).
+    """
+    from dataclasses import replace
+
+    from cabletree.backends.base import Rate
+    from cabletree.backends.pybullet import SimBackend
+    from cabletree.cables import PRESETS
+    from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
+
+    base = PRESETS["headphone"]
+    assert base.plug is not None
+    spec = replace(base, name="headphone_short", length_m=args.sim_follow_length_m)
+    plug_len = base.plug.housing_length_m + base.plug.length_m
+    errors: list[float] = []
+    false = missed = not_reached = 0
+    for i in range(args.sim_follows):
+        seed = args.seed * 1000 + i
+        with SimBackend(spec, seed=seed) as sim:
+            ctx = RobotContext(sim, RunConfig(controller="lqr", cable=spec, seed=seed))
+            rate = Rate(sim.clock, ctx.config.control_rate_hz)
+            grasp = ctx.skill("gripper.moving")
+            grasp.start_grasp(300.0)
+            while grasp.step() == SkillStatus.RUNNING:
+                rate.sleep()
+            follow = ctx.skill("follow")
+            follow.start(max_travel_m=0.5)
+            outcome = "not reached"
+            t0 = sim.clock.now()
+            while sim.clock.now() - t0 < 2.0 * spec.length_m / ctx.config.speed_m_s:
+                status = follow.step()
+                state = sim.truth.plug_state()
+                start = state.tip_m - state.axis * plug_len
+                ahead = float(np.dot(start - sim.arm.tcp_pose().position, state.axis))
+                if follow.reader.plug.detected:
+                    errors.append(ahead)
+                    outcome = "false" if ahead > 5e-3 else "felt"
+                    break
+                if ahead < -5e-3 and sim.truth.held():
+                    outcome = "missed"
+                    break
+                if status != SkillStatus.RUNNING or not sim.truth.held():
+                    break
+                rate.sleep()
+        false += outcome == "false"
+        missed += outcome == "missed"
+        not_reached += outcome == "not reached"
+    felt = [e for e in errors if e <= 5e-3]
+    return {
+        "sim_follows": args.sim_follows,
+        "sim_follow_length_m": args.sim_follow_length_m,
+        "sim_plug_felt": len(felt),
+        "sim_plug_detect_error_mm": float(max(abs(e) for e in felt) * 1e3) if felt else None,
+        "sim_plug_detect_error_mean_mm": float(np.mean(felt) * 1e3) if felt else None,
+        "sim_false_plug_detections": false,
+        "sim_plug_missed": missed,
+        "sim_plug_not_reached": not_reached,
+    }
+
+
 def summarise(result: dict) -> str:
     """Human-readable report."""
     lines = [
@@ -364,6 +438,14 @@ def summarise(result: dict) -> str:
             f"(mean {result['plug_detect_error_mean_mm']:+.1f}), false detections "
             f"{result['false_plug_detections']}, missed {result['plug_missed']} over "
             f"{result['plug_sweeps']} synthetic sweeps")
+    if result.get("sim_follows"):
+        err = result["sim_plug_detect_error_mm"]
+        lines.append(
+            f"  plug (sim)     felt {result['sim_plug_felt']} of {result['sim_follows']} "
+            f"follows of a {result['sim_follow_length_m']:.2f} m headphone cable, max error "
+            f"{'-' if err is None else f'{err:.1f}'} mm, false detections "
+            f"{result['sim_false_plug_detections']}, missed {result['sim_plug_missed']}, "
+            f"cable lost before the plug {result['sim_plug_not_reached']}")
     lines.append("  per preset: y rms mm / theta rms deg / IoU / friction R^2")
     for name, p in result["per_preset"].items():
         lines.append(f"    {name:<18} {p['y_rms_mm']:.3f} / {p['theta_rms_deg']:.2f} / "
