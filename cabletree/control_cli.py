@@ -42,14 +42,13 @@ from cabletree.control.model import (
 )
 from cabletree.control.pose import PoseController, alpha_from_measurements, phi_from_velocity
 from cabletree.errors import ConfigError, Location
+from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER
 from cabletree.types import CableEstimate, Pose, TactileFrame
 
 __all__ = ["CollectSettings", "StrokeResult", "StrokeSettings", "add_parser",
-           "calibrate_sim_sensor", "collect", "fit_data_file", "follow_stroke",
+           "collect", "fit_data_file", "follow_stroke",
            "read_data_file"]
 
-DEFAULT_FIXED_GRIPPER = Pose(0.0, 0.0, 0.30)
-"""docs/frames.md's fixed-gripper pose, used when a backend has no calibrated landmark."""
 
 
 # ----------------------------------------------------------------------------- following
@@ -242,27 +241,6 @@ class CollectSettings:
     calibration_presses: int = 30
 
 
-def calibrate_sim_sensor(sensor: Any, presses: int, seed: int) -> Any:
-    """Calibrate perception for a simulated sensor as a user calibrates a real one.
-
-    The user presses a ball of known radius at several places and records the frames; in the
-    sim the sensor's renderer provides those frames (:meth:`calibration_set`), and the
-    perception package builds its colour -> slope table from them.
-
-    Args:
-        sensor: a ``SimTactileSensor``.
-        presses: number of ball presses.
-        seed: which presses.
-
-    Returns:
-        The perception :class:`~cabletree.perception.calibration.Calibration`.
-    """
-    from cabletree.perception.calibration import calibrate
-
-    return calibrate(sensor.renderer.calibration_set(presses, seed=seed),
-                     sensor.reference().image)
-
-
 def collect(cable: str, settings: CollectSettings, command: str = "",
             progress: Callable[[str], None] | None = None,
             backend_factory: Callable[[Any, int], Any] | None = None,
@@ -283,7 +261,8 @@ def collect(cable: str, settings: CollectSettings, command: str = "",
         backend_factory: ``(cable spec, seed) -> backend`` with ground truth (default: the
             PyBullet ``SimBackend``); for tests.
         perception_factory: ``backend -> object with estimate(frame) and reset()`` (default:
-            a :class:`TactilePipeline` calibrated by :func:`calibrate_sim_sensor`).
+            a :class:`TactilePipeline` calibrated by
+            :func:`cabletree.skills.tactile.calibration_for`).
 
     Returns:
         The arrays and scalars of the data file (see the module docstring).
@@ -302,7 +281,9 @@ def collect(cable: str, settings: CollectSettings, command: str = "",
         from cabletree.perception.pipeline import TactilePipeline
 
         def perception_factory(backend: Any) -> Any:
-            return TactilePipeline(calibrate_sim_sensor(
+            from cabletree.skills.tactile import calibration_for
+
+            return TactilePipeline(calibration_for(
                 backend.sensors["moving"], settings.calibration_presses, settings.seed))
 
     spec = load_cable(cable)

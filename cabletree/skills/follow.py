@@ -103,7 +103,6 @@ class FollowSkill:
         self._next_grip = 0.0
         self._last_t = 0.0
         self._last_x = 0.0
-        self._stroke_start_x = 0.0
         self._first_grasp_x_m: float | None = None
 
     # ------------------------------------------------------------------ protocol
