@@ -11,7 +11,11 @@ Moving gripper: one PyBullet multibody with a fixed base at the world origin: th
 and three revolute joints (x, y, z, then yaw, pitch, roll) carry the TCP (the arm, see
 ``arm.py``), and two prismatic fingers close along the TCP's z. Each finger ends in a gel pad
 (a box the size of the GelSight sensing area, compliant contact) with friction 1.0: Bullet
-multiplies friction coefficients, so the cable's own coefficient is the one that acts.
+multiplies friction coefficients, so the cable's own coefficient is the one that acts. The pads
+use PyBullet's friction anchors (positional static friction): without them the cable crept
+across a firmly closed pad in ~0.1 mm jumps each time the contact points were refreshed,
+measured 1.7 mm in 0.8 s at rest with the friction below 0.3 mu * N, and walked out of a
+600 mA grip during a regrasp.
 
 Fixed gripper: a static body with two fingers (visual) whose grip is a weld: closing on the
 cable fixes the capsule under its pad centre to the world, opening releases it, so the cable
@@ -225,7 +229,8 @@ class MovingGripperBody:
                                           physicsClientId=client)
             p.changeDynamics(self.body, j, lateralFriction=1.0,
                              contactStiffness=servo.pad_stiffness_n_per_m,
-                             contactDamping=servo.pad_damping, physicsClientId=client)
+                             contactDamping=servo.pad_damping, frictionAnchor=1,
+                             physicsClientId=client)
         p.setJointMotorControlArray(self.body, [self.UPPER, self.LOWER], p.VELOCITY_CONTROL,
                                     forces=[0, 0], physicsClientId=client)
         self.servo = FingerServo(client, self.body, (self.UPPER, self.LOWER),

@@ -60,6 +60,11 @@ class RopeOptions:
         joint_damping: PyBullet joint damping on every joint (N m s / rad), stabilises fast
             modes of the light links.
         intermediate_mass_kg: mass of the massless-in-spirit link between pitch and yaw joints.
+        drag_per_s: PyBullet's linear and angular damping of the chain (air drag and the
+            cable's internal friction). Without it a released loop of cable whips: measured
+            at a regrasp, the falling 0.85 m of cable behind the grip pulled on it with more
+            than mu * N (over 4 N from 22 g of cable) and tore it out of a 600 mA grip; at 1.0
+            the peak stays below 0.6 mu * N.
     """
 
     segment_m: float = 0.04
@@ -67,6 +72,7 @@ class RopeOptions:
     damping_ratio: float = 0.01
     joint_damping: float = 2e-6
     intermediate_mass_kg: float = 1e-6
+    drag_per_s: float = 1.0
 
 
 def rotate(quat, v) -> np.ndarray:
@@ -177,7 +183,8 @@ class Rope:
         i_axial = m * r * r / 2.0 * self.inertia_scale
         i_trans = m * (seg * seg / 12.0 + r * r / 4.0) * self.inertia_scale
         mu = self.spec.friction
-        dyn = {"lateralFriction": mu, "linearDamping": 0.0, "angularDamping": 0.0,
+        drag = self.options.drag_per_s
+        dyn = {"lateralFriction": mu, "linearDamping": drag, "angularDamping": drag,
                "jointDamping": self.options.joint_damping, "physicsClientId": c}
         p.changeDynamics(self.body, -1, localInertiaDiagonal=[i_axial, i_trans, i_trans], **dyn)
         for j in range(nl):
