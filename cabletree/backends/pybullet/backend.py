@@ -83,6 +83,12 @@ SETTLE_S = 0.4
 class InitialSpread:
     """How widely the seeded initial configuration varies (uniform ranges, +-).
 
+    The curvature range is what makes the open-loop slide fail: a cable leaving the spool
+    curls with radii of a few centimetres to a third of a metre. Measured on usb_nylon
+    (scripted open loop with regular regrasps, seeds 0-15): (0.5, 3) /m let it finish every
+    time (median followed 0.96), (3, 12) /m gives a median of 0.25 (the paper: 0.36), (8, 25)
+    /m 0.07.
+
     Args:
         curvature_per_m: ``(min, max)`` magnitude of the rest curvature (sign random).
         curvature_noise_per_m: std. dev. of the per-node curvature noise.
@@ -92,7 +98,7 @@ class InitialSpread:
         swing_rad_s: std. dev. of the dangling part's initial joint rates.
     """
 
-    curvature_per_m: tuple[float, float] = (0.5, 3.0)
+    curvature_per_m: tuple[float, float] = (3.0, 12.0)
     curvature_noise_per_m: float = 0.5
     twist_rad_per_m: float = 6.0
     grip_angle_rad: float = 0.06
