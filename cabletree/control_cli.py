@@ -506,6 +506,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--kp-v", type=float, default=2.0, help="P gain on y, 1/s (default 2)")
     c.add_argument("--noise", type=float, default=0.01,
                    help="uniform noise half-width, m/s (default 0.01)")
+    c.add_argument("--noise-hold", type=int, default=1, metavar="CYCLES",
+                   help="arm cycles (125 Hz) each noise value is held (default 1: a new value "
+                   "every cycle; longer holds put the excitation below the 30 Hz tactile rate)")
     c.add_argument("--max-trajectories", type=int, default=40,
                    help="give up after this many trajectories (default 40)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
@@ -522,12 +525,17 @@ def _run_collect(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.noise) and args.noise >= 0) or not math.isfinite(args.kp_v):
         raise ConfigError(f"--kp-v must be finite and --noise >= 0, got {args.kp_v}, "
                           f"{args.noise}")
+    if args.noise_hold < 1:
+        raise ConfigError(f"--noise-hold must be >= 1 cycle, got {args.noise_hold}")
     command = shlex.join(["cabletree", "collect", "--cable", args.cable, "--samples",
                           str(args.samples), "--seed", str(args.seed), "--out", args.out,
                           "--speed", f"{args.speed:g}", "--kp-v", f"{args.kp_v:g}",
-                          "--noise", f"{args.noise:g}"])
+                          "--noise", f"{args.noise:g}"]
+                         + (["--noise-hold", str(args.noise_hold)] if args.noise_hold != 1
+                            else []))
     settings = CollectSettings(samples=args.samples, seed=args.seed, speed_m_s=args.speed,
                                kp_v_per_s=args.kp_v, noise_m_s=args.noise,
+                               noise_hold_calls=args.noise_hold,
                                max_trajectories=args.max_trajectories)
     progress = None if args.json else (lambda line: print(line, file=sys.stderr))
     data = collect(args.cable, settings, command, progress)

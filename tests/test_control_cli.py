@@ -129,3 +129,5 @@ def test_collect_refuses_bad_arguments(tmp_path, capsys):
     assert "--samples" in capsys.readouterr().err
     assert main(["collect", "--speed", "-1", "--out", str(tmp_path / "d.npz")]) == 2
     assert "--speed" in capsys.readouterr().err
+    assert main(["collect", "--noise-hold", "0", "--out", str(tmp_path / "d.npz")]) == 2
+    assert "--noise-hold" in capsys.readouterr().err

@@ -165,3 +165,15 @@ def test_the_shipped_default_model_is_a_stable_usb_nylon_model_with_its_provenan
     assert fit_cmd.startswith("cabletree fit ") and "model_usb_nylon.json" in fit_cmd
     assert set(model.metadata["r2"]) == {"y", "theta", "alpha"}
     assert default_model_path().name == "model_usb_nylon.json"
+
+
+def test_cabletree_model_selects_another_model_file(tmp_path, fit, monkeypatch):
+    from cabletree.control.model import load_default_model
+
+    path = tmp_path / "mine.json"
+    model(fit).save(path)
+    monkeypatch.setenv("CABLETREE_MODEL", str(path))
+    np.testing.assert_array_equal(load_default_model().K, model(fit).K)
+    monkeypatch.setenv("CABLETREE_MODEL", str(tmp_path / "missing.json"))
+    with pytest.raises(ConfigError, match="missing.json"):
+        load_default_model()

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -396,9 +397,11 @@ def default_model_path() -> Path:
 
 
 def load_default_model() -> CableModel:
-    """The shipped default model.
+    """The model the LQR follower uses: ``$CABLETREE_MODEL`` when set (a model file written by
+    ``cabletree fit``), else the shipped default.
 
     Raises:
-        ConfigError: the file is missing from the installation.
+        ConfigError: the file is missing or is not a model file.
     """
-    return CableModel.load(default_model_path())
+    override = os.environ.get("CABLETREE_MODEL")
+    return CableModel.load(Path(override) if override else default_model_path())

@@ -26,6 +26,13 @@ class PhysicsOptions:
     """Solver settings (DESIGN §5: 1 ms steps; the reduced-coordinate rope needs few
     iterations because only contacts are solved iteratively).
 
+    Friction is PyBullet's cone (isotropic Coulomb) model, its default, set explicitly here
+    because the following depends on it: a cable that already slides along the pad also slips
+    across it under any sideways force, as a real one does. The pyramid approximation clamps
+    the two directions separately: measured with 0.09 mu * N sideways while sliding at
+    25 mm/s, the cable drifted 0.35 mm in 3 s with the pyramid and 6.2 mm with the cone
+    (Coulomb: 6.7 mm); at rest both hold.
+
     Args:
         time_step_s: physics step.
         solver_iterations: constraint solver iterations per step.
@@ -77,7 +84,7 @@ class World:
         p.setPhysicsEngineParameter(fixedTimeStep=o.time_step_s,
                                     numSolverIterations=o.solver_iterations,
                                     numSubSteps=0, deterministicOverlappingPairs=1,
-                                    physicsClientId=c)
+                                    enableConeFriction=1, physicsClientId=c)
         if self.gui:
             p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
             p.resetDebugVisualizerCamera(0.7, 30, -25, [0.2, 0, 0.2], physicsClientId=c)
