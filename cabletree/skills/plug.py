@@ -369,8 +369,12 @@ class InsertSkill:
         self._d_limit = 0.0
 
     def start(self, jack_pose: Pose, depth_m: float | None = None, speed_m_s: float = 0.005,
-              max_force_n: float = 5.0, timeout_s: float = 10.0) -> None:
+              max_force_n: float = 5.0, timeout_s: float = 14.0) -> None:
         """Begin pushing down by ``depth_m`` plus the hover height.
+
+        The push takes ``(depth + hover - SLOW_M) / speed + SLOW_M / SLOW_M_S``: 10.2 s for
+        the headphone plug's 15 mm at 5 mm/s, so the default time limit leaves a margin (at
+        10 s, seeds whose pin was already seated timed out in the last millimetre).
 
         Args:
             jack_pose: the bore (only its height is used: the plug is already over it).
