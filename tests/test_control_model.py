@@ -175,5 +175,5 @@ def test_cabletree_model_selects_another_model_file(tmp_path, fit, monkeypatch):
     monkeypatch.setenv("CABLETREE_MODEL", str(path))
     np.testing.assert_array_equal(load_default_model().K, model(fit).K)
     monkeypatch.setenv("CABLETREE_MODEL", str(tmp_path / "missing.json"))
-    with pytest.raises(ConfigError, match="missing.json"):
+    with pytest.raises(ConfigError, match=r"missing\.json"):
         load_default_model()
