@@ -48,6 +48,19 @@ def euler_rates(euler_zyx: np.ndarray, omega: np.ndarray) -> np.ndarray:
     return m.T @ np.linalg.solve(m @ m.T + damping * np.eye(3), omega)
 
 
+def _rotvec(quat) -> tuple[float, float, float]:
+    """Rotation vector of a unit quaternion ``(x, y, z, w)`` (as scipy's ``as_rotvec``, at a
+    fraction of its cost: the TCP pose is read several times every control cycle)."""
+    x, y, z, w = (float(v) for v in quat)
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    k = 2.0 * math.atan2(n, w) / n
+    return k * x, k * y, k * z
+
+
 class SimArm(Arm):
     """:class:`~cabletree.backends.base.Arm` on the simulated TCP.
 
@@ -133,7 +146,7 @@ class SimArm(Arm):
 
     def _read_tcp_pose(self) -> Pose:
         pos, quat = self.body.tcp_state()
-        return Pose(*pos, *Rotation.from_quat(quat).as_rotvec())
+        return Pose(*pos, *_rotvec(quat))
 
     def _read_tcp_velocity(self) -> np.ndarray:
         return self._twist.copy()

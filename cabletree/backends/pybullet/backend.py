@@ -348,10 +348,9 @@ class SimBackend(Backend):
         state = {"k": 0}
 
         def pre_step() -> None:
-            # bending springs and the finger force law run inside PyBullet; only ramps and
-            # low-rate bookkeeping run here
-            if servo.ramping:
-                servo.step()
+            # the bending springs run inside PyBullet; the finger force law, the arm's ramp
+            # and low-rate bookkeeping run here
+            servo.step()
             arm.pre_step()
             k = state["k"] = state["k"] + 1
             if k % fixed_every == 0:

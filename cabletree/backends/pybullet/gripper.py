@@ -74,9 +74,12 @@ class ServoOptions:
 class FingerServo:
     """The finger drive of two prismatic joints ``q`` = half opening (module notes).
 
-    The spring-damper force law runs inside PyBullet (``PD_CONTROL``: an explicit PD torque
-    computed by the physics server every step, clamped to the force limit), so no Python runs
-    per physics step unless the reference is moving at the profile speed.
+    The spring-damper force law is evaluated before every physics step (:meth:`step`) and
+    applied as joint torques (``TORQUE_CONTROL``, a few microseconds a call). PyBullet's
+    ``PD_CONTROL`` computes the same explicit law in the server, but each
+    ``setJointMotorControlArray`` call in that mode costs about 1.6 ms (measured), and the
+    reference moves at the profile speed between most grip commands: it cost 15 % of a
+    following episode's wall time.
 
     Args:
         client: PyBullet client.
@@ -108,37 +111,33 @@ class FingerServo:
         self.target_half_m = width_m / 2.0
         self.max_force_n = self.options.newton_per_ma * current_ma
         self.ramping = self.target_half_m != self.reference_half_m
-        self._send()
 
     def reset(self, half_m: float) -> None:
         """Put reference and target at ``half_m`` (the fingers are placed there)."""
         self.target_half_m = self.reference_half_m = half_m
         self.ramping = False
-        self._send()
 
     def step(self) -> None:
-        """Advance the reference at the profile speed (call every physics step)."""
-        if not self.ramping:
-            return
-        step = self.options.max_speed_m_s * self.dt
-        err = self.target_half_m - self.reference_half_m
-        if abs(err) <= step:
-            self.reference_half_m = self.target_half_m
-            self.ramping = False
-        else:
-            self.reference_half_m += step if err > 0 else -step
-        self._send()
-
-    def _send(self) -> None:
+        """Advance the reference at the profile speed and apply the finger forces (call
+        before every physics step)."""
+        if self.ramping:
+            step = self.options.max_speed_m_s * self.dt
+            err = self.target_half_m - self.reference_half_m
+            if abs(err) <= step:
+                self.reference_half_m = self.target_half_m
+                self.ramping = False
+            else:
+                self.reference_half_m += step if err > 0 else -step
         o = self.options
-        k, d = o.stiffness_n_per_m, o.damping_n_s_per_m
-        # gravity compensation (the servo's integral term on the real gripper) as a target
-        # offset: k (ref + g / k - q) = k (ref - q) + g
-        targets = [self.reference_half_m + g / k for g in self.gravity_comp_n]
-        p.setJointMotorControlArray(self.body, self.joints, p.PD_CONTROL,
-                                    targetPositions=targets, targetVelocities=[0.0, 0.0],
-                                    positionGains=[k, k], velocityGains=[d, d],
-                                    forces=[self.max_force_n] * 2, physicsClientId=self.client)
+        k, d, f_max = o.stiffness_n_per_m, o.damping_n_s_per_m, self.max_force_n
+        ref = self.reference_half_m
+        st = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        # gravity compensation (the servo's integral term on the real gripper) inside the
+        # clamp, as a target offset: k (ref + g / k - q) = k (ref - q) + g
+        forces = [min(max(k * (ref - q) + g - d * v, -f_max), f_max)
+                  for (q, v, _, _), g in zip(st, self.gravity_comp_n, strict=True)]
+        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=forces,
+                                    physicsClientId=self.client)
 
     def forces_n(self) -> tuple[float, float]:
         """Present drive force of each finger (positive closes), from the force law."""
@@ -156,7 +155,6 @@ class FingerServo:
         axes = self.axes_local @ m.T
         comp = self.options.finger_mass_kg * self.gravity * axes[:, 2]
         self.gravity_comp_n = (float(comp[0]), float(comp[1]))
-        self._send()
 
     def half_openings(self) -> np.ndarray:
         """Present joint positions (half openings) of both fingers."""

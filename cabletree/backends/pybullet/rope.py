@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from cabletree.cables import CableSpec
 
-__all__ = ["FIXTURE_GROUP", "ROPE_GROUP", "Rope", "RopeOptions", "rotate"]
+__all__ = ["FIXTURE_GROUP", "ROPE_GROUP", "Rope", "RopeOptions", "along_x", "rotate"]
 
 ROPE_GROUP = 1
 """Collision group of the cable's links."""
@@ -73,6 +73,17 @@ class RopeOptions:
     joint_damping: float = 2e-6
     intermediate_mass_kg: float = 1e-6
     drag_per_s: float = 1.0
+
+
+def along_x(quat, length: float) -> np.ndarray:
+    """``length`` times the x axis of the unit quaternion ``(x, y, z, w)``'s rotation.
+
+    Plain float arithmetic: this runs for every chain read and was the largest Python cost
+    of the ground-truth sampling as a numpy cross product.
+    """
+    x, y, z, w = quat
+    return np.array([length * (1.0 - 2.0 * (y * y + z * z)), length * 2.0 * (x * y + z * w),
+                     length * 2.0 * (x * z - y * w)])
 
 
 def rotate(quat, v) -> np.ndarray:
@@ -286,13 +297,13 @@ class Rope:
         seg = self.segment_m
         pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
         quats = [orn]
-        nodes = [np.asarray(pos) - rotate(orn, [seg / 2.0, 0, 0])]
+        nodes = [np.asarray(pos) - along_x(orn, seg / 2.0)]
         links = self.segment_links[1:]
         if links:
             for st in p.getLinkStates(self.body, links, physicsClientId=c):
                 nodes.append(np.asarray(st[4]))
                 quats.append(st[5])
-        nodes.append(nodes[-1] + rotate(quats[-1], [seg, 0, 0]))
+        nodes.append(nodes[-1] + along_x(quats[-1], seg))
         self._frames = (np.asarray(nodes), np.asarray(quats))
         self._frames_key = key
         return self._frames
@@ -318,7 +329,7 @@ class Rope:
         if pf is not None:
             plug = self.spec.plug
             root, quat = pf
-            axis = rotate(quat, [1.0, 0, 0])
+            axis = along_x(quat, 1.0)
             extra = [root + axis * 1e-4,
                      root + axis * plug.housing_length_m,
                      root + axis * (plug.housing_length_m + 1e-4),
