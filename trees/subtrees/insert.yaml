@@ -21,5 +21,5 @@ trees:
               duration_s: 15.0
               child:
                 behaviour: InsertPlug
-                params: {depth_m: 0.015, speed_m_s: 0.005, timeout_s: 14.0}   # depth: the pin's length
+                params: {depth_m: 0.015, speed_m_s: 0.005}   # the pin's length: housing on the top
                 ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}

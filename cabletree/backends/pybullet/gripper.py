@@ -128,26 +128,25 @@ class FingerServo:
                 self.ramping = False
             else:
                 self.reference_half_m += step if err > 0 else -step
+        # gravity compensation (the servo's integral term on the real gripper) inside the
+        # clamp, as a target offset: k (ref + g / k - q) = k (ref - q) + g
+        forces = self._law(self.gravity_comp_n)
+        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=forces,
+                                    physicsClientId=self.client)
+
+    def _law(self, offsets_n: tuple[float, float]) -> list[float]:
+        """``clip(K (ref - q) + offset - D dq, +-F_max)`` per finger, at the present state."""
         o = self.options
         k, d, f_max = o.stiffness_n_per_m, o.damping_n_s_per_m, self.max_force_n
         ref = self.reference_half_m
         st = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        # gravity compensation (the servo's integral term on the real gripper) inside the
-        # clamp, as a target offset: k (ref + g / k - q) = k (ref - q) + g
-        forces = [min(max(k * (ref - q) + g - d * v, -f_max), f_max)
-                  for (q, v, _, _), g in zip(st, self.gravity_comp_n, strict=True)]
-        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=forces,
-                                    physicsClientId=self.client)
+        return [min(max(k * (ref - q) + g - d * v, -f_max), f_max)
+                for (q, v, _, _), g in zip(st, offsets_n, strict=True)]
 
     def forces_n(self) -> tuple[float, float]:
         """Present drive force of each finger (positive closes), from the force law."""
-        o = self.options
-        st = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        out = []
-        for (q, v, _, _) in st:
-            f = o.stiffness_n_per_m * (self.reference_half_m - q) - o.damping_n_s_per_m * v
-            out.append(min(max(f, -self.max_force_n), self.max_force_n))
-        return out[0], out[1]
+        upper, lower = self._law((0.0, 0.0))
+        return upper, lower
 
     def update_orientation(self, quat) -> None:
         """Recompute gravity compensation for a new TCP orientation (the arm calls this)."""

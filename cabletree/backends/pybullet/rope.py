@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from cabletree.cables import CableSpec
 
-__all__ = ["FIXTURE_GROUP", "ROPE_GROUP", "Rope", "RopeOptions", "along_x", "rotate"]
+__all__ = ["FIXTURE_GROUP", "ROPE_GROUP", "Rope", "RopeOptions", "along_x"]
 
 ROPE_GROUP = 1
 """Collision group of the cable's links."""
@@ -84,15 +84,6 @@ def along_x(quat, length: float) -> np.ndarray:
     x, y, z, w = quat
     return np.array([length * (1.0 - 2.0 * (y * y + z * z)), length * 2.0 * (x * y + z * w),
                      length * 2.0 * (x * z - y * w)])
-
-
-def rotate(quat, v) -> np.ndarray:
-    """Rotate vector(s) ``v`` by the unit quaternion ``(x, y, z, w)`` (cheap, no scipy)."""
-    x, y, z, w = quat
-    q = np.array([x, y, z])
-    v = np.asarray(v, float)
-    t = 2.0 * np.cross(q, v)
-    return v + w * t + np.cross(q, t)
 
 
 class Rope:
