@@ -32,7 +32,7 @@ def _hanging_scene(cable: str, squeeze_n: float):
     quat = np.array([0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4)])
     rope.set_configuration(tcp + np.array([0.0, 0.0, above]), quat, np.zeros(rope.n_joints))
     body = MovingGripperBody(world.client, tcp, SensorGeometry(), servo, world.dt, G)
-    body.place(tcp, np.array([0.0, math.pi / 2, 0.0]), spec.diameter_m)
+    body.place(tcp, np.array([0.0, 0.0, math.pi / 2]), spec.diameter_m)  # ZXY: Ry(90 deg)
     body.servo.set_target(0.0, squeeze_n / servo.newton_per_ma)
     world.add_pre_step(body.servo.step)
     weight_below = spec.linear_density_kg_per_m * (spec.length_m - above) * G

@@ -23,9 +23,7 @@ The tip in the TCP frame is ``c + s a`` with ``c = (0, y, 0)`` and ``a = (cos th
 sin theta, 0)``; the TCP rotation ``Ry(+90 deg) Rz(-theta)`` maps ``a`` to world ``-z``.
 :class:`AlignSkill` reaches it by turning about world z (the pin's heading to +x), then about
 world y (pin down), steering the measured pin direction rather than a full orientation: a
-round pin may turn freely about its own axis, and an arm driven through ZYX Euler angles (the
-simulated one) cannot follow an arbitrary rotation near the 90 deg pitch of every pin-down
-pose.
+round pin may turn freely about its own axis.
 """
 
 from __future__ import annotations
@@ -336,19 +334,32 @@ class AlignSkill:
 
 
 class InsertSkill:
-    """Push the pin into the bore, stopping when the gel feels it jam (module docstring).
+    """Push the pin into the bore, stopping when the gel feels it stop (module docstring).
+
+    The push goes straight down: a pin in the bore is guided by it. (Turning about the
+    estimated tip while pushing was tried and removed: every error of the turn, and of the
+    estimated tip, became a sideways push of the pin against the bore's wall.) The push runs
+    :data:`OVERTRAVEL_M` past the planned depth: the pin's tip is only known to within the
+    plug detector's lag along the cable (~2 mm), and the seat is recognised by feel (the
+    housing on the jack's top: the load on the gel changes, or the arm stalls) rather than by
+    distance.
 
     Args:
         context: the robot.
     """
 
-    TURN_GAIN_PER_S = 2.0
-    """Angular velocity per radian of the pin's tilt, while pushing."""
     TURN_STOP_RAD = math.radians(1.0)
     """Near the full depth, the plug turning this much in the grip means the housing sits on
-    the jack (the sim's jack lets a pin pushed on through its walls)."""
-    MAX_TURN_RAD_S = 0.2
-    """Angular speed bound while pushing."""
+    the jack."""
+    OVERTRAVEL_M = 0.004
+    """How far past the planned depth the push may go while waiting to feel the seat."""
+    SEAT_FORCE_N = 1.0
+    """Near the full depth (within :data:`SEAT_TOLERANCE_M`), a change of the load on the gel
+    this large, from its level on entering that zone (up or down: the housing meeting the jack
+    may relieve the plug's weight on the gel), counts as the seat."""
+    STALL_S = 0.3
+    """The arm descending less than a quarter of the slow speed over this long has stalled
+    (something under the gripper holds it)."""
 
     def __init__(self, context: RobotContext):
         backend = context.backend
@@ -367,21 +378,27 @@ class InsertSkill:
         self._timeout_s = 10.0
         self._d0: float | None = None
         self._d_limit = 0.0
+        self._d_seat = 0.0
+        self._d_zone: float | None = None
+        self._recent_d: list[float] = []
+        self._thetas: list[float] = []
+        self._progress: list[tuple[float, float]] = []
 
     def start(self, jack_pose: Pose, depth_m: float | None = None, speed_m_s: float = 0.005,
-              max_force_n: float = 5.0, timeout_s: float = 14.0) -> None:
-        """Begin pushing down by ``depth_m`` plus the hover height.
+              max_force_n: float = 5.0, timeout_s: float = 20.0) -> None:
+        """Begin pushing down by ``depth_m`` plus the hover height (and the overtravel).
 
-        The push takes ``(depth + hover - SLOW_M) / speed + SLOW_M / SLOW_M_S``: 10.2 s for
-        the headphone plug's 15 mm at 5 mm/s, so the default time limit leaves a margin (at
-        10 s, seeds whose pin was already seated timed out in the last millimetre).
+        The push takes ``(depth + hover - SLOW_M) / speed + (SLOW_M + OVERTRAVEL_M) /
+        SLOW_M_S`` at most: 14.2 s for the headphone plug's 15 mm at 5 mm/s, inside the
+        default time limit.
 
         Args:
             jack_pose: the bore (only its height is used: the plug is already over it).
             depth_m: how deep the pin must go (None: the plug's pin length).
             speed_m_s: descent speed.
-            max_force_n: push-back that counts as jammed; felt as marker shear, with the
-                sensor's shear compliance taken as 0.1 mm of mean displacement per newton.
+            max_force_n: push-back that counts as jammed; felt as the change of the mean
+                marker displacement, with the sensor's shear compliance taken as 0.1 mm per
+                newton (near the full depth :data:`SEAT_FORCE_N` already counts as seated).
             timeout_s: give up after this long.
         """
         self._z0 = self.backend.arm.tcp_pose().z
@@ -392,81 +409,79 @@ class InsertSkill:
         self._start_s = self.backend.clock.now()
         self._timeout_s = timeout_s
         self._d0 = None
-        self._thetas: list[float] = []
+        self._thetas = []
         self._d_limit = max_force_n * 1e-4
+        self._d_seat = min(self.SEAT_FORCE_N, max_force_n) * 1e-4
+        self._d_zone = None
+        self._recent_d = []
+        self._progress = []
         self._active = True
         self.message = f"inserting {depth_m * 1e3:.1f} mm"
 
+    def _descended(self) -> float:
+        return self._z0 - self.backend.arm.tcp_pose().z
+
+    def _stopped(self, descended: float, why: str) -> SkillStatus:
+        """The push met resistance: seated if deep enough, jammed otherwise."""
+        self.stop()
+        if descended >= self._depth - SEAT_TOLERANCE_M:
+            self.message = (f"seated: pushed {descended * 1e3:.1f} mm down, the housing "
+                            f"stopped it ({why})")
+            return SkillStatus.SUCCESS
+        self.message = f"jammed {descended * 1e3:.1f} mm down: {why}"
+        return SkillStatus.FAILURE
+
     def step(self) -> SkillStatus:
         """One control cycle of the descent."""
-        arm = self.backend.arm
         now = self.backend.clock.now()
+        descended = self._descended()
+        near_seat = descended >= self._depth - SEAT_TOLERANCE_M
         est = self.reader.poll()
         if est is not None and est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M:
             self._thetas.append(est.theta)
-            descended = self._z0 - arm.tcp_pose().z
-            if len(self._thetas) > 6 and descended >= self._depth - SLOW_M:
+            if len(self._thetas) > 6 and near_seat:
                 turned = abs(est.theta - float(np.median(self._thetas[:-1])))
                 if turned > self.TURN_STOP_RAD:
                     # the housing met the jack's top and tips the plug in the grip
-                    self.stop()
-                    self.message = (f"seated: pushed {descended * 1e3:.1f} mm down, the "
-                                    f"housing stopped it (the plug turned "
-                                    f"{math.degrees(turned):.1f} deg in the grip)")
-                    return SkillStatus.SUCCESS
+                    return self._stopped(descended, f"the plug turned "
+                                                    f"{math.degrees(turned):.1f} deg in the grip")
         if est is not None and est.valid:
             if self._d0 is None:
                 self._d0 = est.friction_d
-            elif est.friction_d - self._d0 > self._d_limit:
-                self.stop()
-                descended = self._z0 - arm.tcp_pose().z
-                rise = (est.friction_d - self._d0) * 1e3
-                if descended >= self._depth - SEAT_TOLERANCE_M:
-                    # the housing met the jack's top: the pin is in to its length
-                    self.message = (f"seated: pushed {descended * 1e3:.1f} mm down, the "
-                                    f"housing stopped it (shear rose {rise:.2f} mm)")
-                    return SkillStatus.SUCCESS
-                self.message = (f"jammed {descended * 1e3:.1f} mm down: marker shear rose "
-                                f"by {rise:.2f} mm")
-                return SkillStatus.FAILURE
-        descended = self._z0 - arm.tcp_pose().z
-        if descended >= self._depth:
+            elif near_seat and self._d_zone is None:
+                # entering the seat zone: the pin rubbing in the bore has loaded the gel
+                # steadily; from here on only a change of that load counts
+                self._d_zone = float(np.median(self._recent_d)) if self._recent_d else \
+                    est.friction_d
+            else:
+                base, limit = ((self._d_zone, self._d_seat) if self._d_zone is not None
+                               else (self._d0, self._d_limit))
+                change = est.friction_d - base
+                if abs(change) > limit:
+                    # the load on the gel changed: the pin (or the housing) met the jack
+                    return self._stopped(descended, f"marker shear changed by "
+                                                    f"{change * 1e3:+.2f} mm")
+            self._recent_d = [*self._recent_d, est.friction_d][-3:]
+        self._progress.append((now, descended))
+        while now - self._progress[0][0] > self.STALL_S:
+            self._progress.pop(0)
+        if now - self._start_s > 2.0 * self.STALL_S:
+            moved = descended - self._progress[0][1]
+            if moved < 0.25 * SLOW_M_S * self.STALL_S:
+                return self._stopped(descended, f"the arm stalled ({moved * 1e3:.2f} mm in "
+                                                f"{self.STALL_S:.1f} s)")
+        if descended >= self._depth + self.OVERTRAVEL_M:
             self.stop()
-            self.message = f"pushed {descended * 1e3:.1f} mm down: seated"
-            return SkillStatus.SUCCESS
+            self.message = (f"pushed {descended * 1e3:.1f} mm down without feeling the "
+                            f"housing seat: the pin is not in the bore")
+            return SkillStatus.FAILURE
         if now - self._start_s > self._timeout_s:
             self.stop()
             self.message = f"insertion timed out after {descended * 1e3:.1f} mm"
             return SkillStatus.FAILURE
-        arm.set_tcp_velocity(self._twist(), 2 * self.period_s)
-        return SkillStatus.RUNNING
-
-    def _twist(self) -> np.ndarray:
-        """Down at the insertion speed, turning about the pin's tip to keep the pin upright.
-
-        The gel sees the plug turn in the grip as the pin rubs on the bore (the housing can
-        pivot between the pads); steering the measured pin direction back to vertical about
-        the tip keeps the pin from wedging instead of pushing it sideways.
-        """
-        descended = self._z0 - self.backend.arm.tcp_pose().z
         speed = self._speed if descended < self._depth - SLOW_M else min(self._speed, SLOW_M_S)
-        twist = np.array([0.0, 0.0, -speed, 0.0, 0.0, 0.0])
-        est = self.reader.latest
-        if not (est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M):
-            return twist
-        tcp = self.backend.arm.tcp_pose()
-        pin = pin_direction(tcp, est.theta)
-        down = np.array([0.0, 0.0, -1.0])
-        cross = np.cross(pin, down)
-        sin = float(np.linalg.norm(cross))
-        if sin < 1e-6:
-            return twist
-        angle = math.atan2(sin, float(pin @ down))
-        omega = cross / sin * min(self.TURN_GAIN_PER_S * angle, self.MAX_TURN_RAD_S)
-        tip = tip_position(tcp, est.y, est.theta, self.plug.tip_distance_m())
-        twist[:3] += np.cross(omega, tcp.position - tip)  # the TCP's velocity turning about the tip
-        twist[3:] = omega
-        return twist
+        self.backend.arm.set_tcp_velocity([0.0, 0.0, -speed, 0.0, 0.0, 0.0], 2 * self.period_s)
+        return SkillStatus.RUNNING
 
     def stop(self) -> None:
         """Stop the arm."""

@@ -1,7 +1,7 @@
 """The simulated arm: the moving gripper's TCP driven like ur_rtde ``speedL``.
 
 The TCP rides on six joints of :class:`~cabletree.backends.pybullet.gripper.MovingGripperBody`
-(x, y, z prismatic; ZYX Euler revolute) driven by stiff velocity motors, so the TCP follows
+(x, y, z prismatic; ZXY Euler revolute) driven by stiff velocity motors, so the TCP follows
 the commanded twist exactly (a UR5 under ``speedL`` tracks its TCP velocity within a few mm/s;
 its joints are not modelled). Like the controller box, the arm ramps to each new velocity at
 the acceleration given with the command and brakes to rest when a command's duration runs out.
@@ -27,24 +27,23 @@ CONTROL_RATE_HZ = 125.0
 """Rate of the UR5's controller (CB3), used for blocking moves."""
 
 
-def euler_rates(euler_zyx: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """ZYX Euler angle rates giving the world angular velocity ``omega``.
+def euler_rates(euler_zxy: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Intrinsic ZXY Euler angle rates giving the world angular velocity ``omega``.
 
     Args:
-        euler_zyx: present ``(yaw, pitch, roll)``.
+        euler_zxy: present ``(a, b, c)``: about z, then the turned x, then the turned y.
         omega: world angular velocity.
 
     Returns:
-        ``(yaw, pitch, roll)`` rates.
+        ``(a, b, c)`` rates.
     """
-    yaw, pitch, _ = euler_zyx
-    cz, sz, cy, sy = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
-    # omega = rate_yaw * ez + rate_pitch * Rz ey + rate_roll * Rz Ry ex
-    m = np.array([[0.0, -sz, cz * cy], [0.0, cz, sz * cy], [1.0, 0.0, -sy]])
-    # Damped least squares: at pitch = +-90 deg (a tool pointing straight down along its x
-    # axis, as when a plug's pin is turned into a jack) yaw and roll turn about the same axis
-    # and a plain solve gives unbounded rates that throw the TCP around.
-    damping = 1e-3
+    a, b, _ = euler_zxy
+    ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
+    # omega = rate_a * ez + rate_b * Rz ex + rate_c * Rz Rx ey
+    m = np.array([[0.0, ca, -sa * cb], [0.0, sa, ca * cb], [1.0, 0.0, sb]])
+    # Damped least squares near the singular b = +-90 deg (the tool rolled onto its side,
+    # where a and c turn about the same axis); away from it this is the exact solve.
+    damping = 1e-6
     return m.T @ np.linalg.solve(m @ m.T + damping * np.eye(3), omega)
 
 
@@ -170,7 +169,7 @@ class SimArm(Arm):
         start = self._read_tcp_pose()
         p0, p1 = start.position, pose.position
         e0 = self._euler()
-        e1 = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz]).as_euler("ZYX")
+        e1 = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz]).as_euler("ZXY")
         de = (e1 - e0 + math.pi) % (2 * math.pi) - math.pi
         dist = float(np.linalg.norm(p1 - p0))
         t_lin = _trapezoid_time(dist, speed_m_s, accel_m_s2)

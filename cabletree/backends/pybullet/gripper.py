@@ -180,8 +180,10 @@ def _pad_shapes(client: int, geometry: SensorGeometry, collide: bool
 class MovingGripperBody:
     """The arm's TCP joints and the moving gripper's fingers in one multibody.
 
-    Joints 0-2: TCP x, y, z (prismatic, world axes); 3-5: yaw, pitch, roll (revolute, ZYX
-    Euler angles of the TCP); 6: upper finger; 7: lower finger (the sensor ``"moving"``).
+    Joints 0-2: TCP x, y, z (prismatic, world axes); 3-5: revolute about z, then the turned
+    x, then the turned y (intrinsic ZXY Euler angles of the TCP: singular only with the tool
+    rolled 90 deg about x, a pose no task uses; ZYX was singular at the pin-down pose);
+    6: upper finger; 7: lower finger (the sensor ``"moving"``).
     Finger joint position = distance of the pad surface from the TCP (half the opening).
 
     Args:
@@ -209,7 +211,7 @@ class MovingGripperBody:
         cols = [-1, -1, -1, -1, -1, -1, ucol, lcol]
         viss = [-1, -1, -1, -1, -1, housing, uvis, lvis]
         types = [p.JOINT_PRISMATIC] * 3 + [p.JOINT_REVOLUTE] * 3 + [p.JOINT_PRISMATIC] * 2
-        axes = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [0, 1, 0], [1, 0, 0],
+        axes = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [1, 0, 0], [0, 1, 0],
                 [0, 0, 1], [0, 0, -1]]
         parents = [0, 1, 2, 3, 4, 5, 6, 6]
         n = len(masses)
@@ -235,17 +237,17 @@ class MovingGripperBody:
                                  servo, dt, gravity)
         self.place(np.asarray(tcp_start, float), np.zeros(3), 0.05)
 
-    def place(self, tcp_position: np.ndarray, euler_zyx: np.ndarray, width_m: float) -> None:
+    def place(self, tcp_position: np.ndarray, euler_zxy: np.ndarray, width_m: float) -> None:
         """Teleport TCP and fingers (episode reset only)."""
         c = self.client
-        vals = list(tcp_position) + list(euler_zyx)
+        vals = list(tcp_position) + list(euler_zxy)
         for j, v in zip(self.ARM_JOINTS, vals, strict=True):
             p.resetJointState(self.body, j, float(v), 0.0, physicsClientId=c)
         for j in (self.UPPER, self.LOWER):
             p.resetJointState(self.body, j, width_m / 2.0, 0.0, physicsClientId=c)
         self.servo.reset(width_m / 2.0)
         self.servo.update_orientation(
-            Rotation.from_euler("ZYX", np.asarray(euler_zyx, float)).as_quat())
+            Rotation.from_euler("ZXY", np.asarray(euler_zxy, float)).as_quat())
 
     def tcp_state(self) -> tuple[np.ndarray, np.ndarray]:
         """TCP world position and orientation quaternion."""

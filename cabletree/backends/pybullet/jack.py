@@ -5,7 +5,10 @@ The bore is a ring of boxes whose inner faces are tangent to a circle of radius
 reliably at 0.05-0.3 mm clearance). The chamfer is a second ring of boxes tilted by 45 deg whose
 inner faces form a cone from the bore radius at ``chamfer_m`` below the top to
 ``bore + chamfer_m`` at the top: each tilted face meets the bore wall exactly at its lower
-edge, so the lead-in cannot block the bore. A plate closes the bottom.
+edge, so the lead-in cannot block the bore. A third ring, whose inner faces stand at the
+chamfer's top radius, makes the solid top face the plug's housing rests on (without it the
+housing slid down the outside of the tilted boxes and the pin went on into the bottom). A
+plate closes the bottom.
 """
 
 from __future__ import annotations
@@ -53,6 +56,13 @@ class Jack:
         options: geometry.
     """
 
+    MAX_CHILDREN = 16
+    """PyBullet keeps only the first 16 shapes of ``createCollisionShapeArray`` (measured: a
+    single compound of all the boxes left the bore open over three quarters of its
+    circumference)."""
+    TOP_RING_M = 0.003
+    """Height of the ring that forms the top face (from the top down)."""
+
     def __init__(self, client: int, pose: Pose, options: JackOptions = JackOptions()):
         self.client = client
         self.pose = pose
@@ -61,27 +71,36 @@ class Jack:
         halves, positions, orientations = self._boxes()
         rot = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz])
         self.rotation = rot
-        col = p.createCollisionShapeArray([p.GEOM_BOX] * len(halves), halfExtents=halves,
-                                          collisionFramePositions=positions,
-                                          collisionFrameOrientations=orientations,
-                                          physicsClientId=client)
         outer = self.bore_radius_m + options.wall_m + 0.004
         vis = p.createVisualShape(p.GEOM_CYLINDER, radius=outer, length=options.depth_m,
                                   visualFramePosition=[0, 0, -options.depth_m / 2 - 1e-4],
                                   rgbaColor=[0.2, 0.5, 0.2, 1], physicsClientId=client)
-        self.body = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=col,
-                                      baseVisualShapeIndex=vis,
-                                      basePosition=pose.position.tolist(),
-                                      baseOrientation=rot.as_quat().tolist(),
-                                      physicsClientId=client)
-        p.changeDynamics(self.body, -1, lateralFriction=0.3, physicsClientId=client)
-        p.setCollisionFilterGroupMask(self.body, -1, FIXTURE_GROUP, -1, physicsClientId=client)
+        self.bodies: list[int] = []
+        """The static bodies the socket is made of (a compound shape holds at most
+        :data:`MAX_CHILDREN` boxes)."""
+        for k in range(0, len(halves), self.MAX_CHILDREN):
+            part = slice(k, k + self.MAX_CHILDREN)
+            col = p.createCollisionShapeArray([p.GEOM_BOX] * len(halves[part]),
+                                              halfExtents=halves[part],
+                                              collisionFramePositions=positions[part],
+                                              collisionFrameOrientations=orientations[part],
+                                              physicsClientId=client)
+            body = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=col,
+                                     baseVisualShapeIndex=vis if k == 0 else -1,
+                                     basePosition=pose.position.tolist(),
+                                     baseOrientation=rot.as_quat().tolist(),
+                                     physicsClientId=client)
+            p.changeDynamics(body, -1, lateralFriction=0.3, collisionMargin=1e-5,
+                             physicsClientId=client)
+            p.setCollisionFilterGroupMask(body, -1, FIXTURE_GROUP, -1, physicsClientId=client)
+            self.bodies.append(body)
+        self.body = self.bodies[0]
 
     def _boxes(self):
         o = self.options
         rb, c, n = self.bore_radius_m, o.chamfer_m, o.n_boxes
         half_t = o.wall_m / 2.0
-        tangential = (rb + o.wall_m) * math.tan(math.pi / n) * 1.05
+        tangential = (rb + c + o.wall_m) * math.tan(math.pi / n) * 1.05
         halves, positions, orientations = [], [], []
         wall_h = (o.depth_m - c) / 2.0
         for k in range(n):
@@ -91,7 +110,7 @@ class Jack:
             # straight wall: inner face at rb, from the chamfer's foot to the bottom
             halves.append([half_t, tangential, wall_h])
             positions.append((radial * (rb + half_t) + [0, 0, -c - wall_h]).tolist())
-            orientations.append(yaw.as_quat().tolist())
+            orientations.append(yaw.as_quat(canonical=True).tolist())
             # chamfer: a box tilted 45 deg about the tangent, inner face on the cone
             face_len = c * math.sqrt(2.0)
             tilt = Rotation.from_euler("y", math.pi / 4.0)
@@ -99,7 +118,12 @@ class Jack:
             normal_out = (yaw * tilt).apply([1.0, 0, 0])  # away from the axis, and down
             halves.append([half_t, tangential, face_len / 2.0 + 1e-5])
             positions.append((face_mid + normal_out * half_t).tolist())
-            orientations.append((yaw * tilt).as_quat().tolist())
+            orientations.append((yaw * tilt).as_quat(canonical=True).tolist())
+            # top face: a ring standing outside the chamfer's cone, flush with the top
+            halves.append([half_t, tangential, self.TOP_RING_M / 2.0])
+            positions.append((radial * (rb + c + half_t) + [0, 0, -self.TOP_RING_M / 2.0])
+                             .tolist())
+            orientations.append(yaw.as_quat(canonical=True).tolist())
         # bottom plate
         halves.append([rb + o.wall_m, rb + o.wall_m, 0.001])
         positions.append([0, 0, -o.depth_m - 0.001])
