@@ -257,5 +257,8 @@ def _print_summary(result: Any) -> None:
     print(f"  distance per regrasp {fmt(result.distance_per_regrasp_m, ' m')}, mean speed "
           f"{fmt(result.mean_speed_m_s, ' m/s', 4)}")
     print(f"  plug detected {result.plug_detected}, inserted {fmt(result.inserted)}")
+    for name in ("follow", "regrasp", "align", "insert"):
+        if name in result.messages:
+            print(f"  {name}: {result.messages[name]}")
     if result.error:
         print(f"  error: {result.error}")

@@ -52,6 +52,8 @@ class RunResult:
         tree: the tree that ran.
         ticks: how many times the tree was ticked.
         error: what went wrong, for status ``"error"``.
+        messages: each skill's last message (``{"align": "aligned: tilt 0.3 deg, ...",
+            "insert": "seated: ..."}``), to tell why a run ended as it did.
     """
 
     status: str
@@ -70,6 +72,7 @@ class RunResult:
     tree: str = ""
     ticks: int = 0
     error: str | None = None
+    messages: dict[str, str] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
     exception: BaseException | None = field(default=None, repr=False, compare=False)
 
@@ -303,5 +306,6 @@ def _summary(context: RobotContext, status: str, ticks: int, sim_time_s: float,
         controller=config.controller,
         tree=tree_name,
         ticks=ticks,
+        messages=context.messages(),
         extra=dict(stats.extra),
     )

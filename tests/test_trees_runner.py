@@ -72,6 +72,8 @@ def test_failure_brings_the_robot_to_a_safe_stop(load_tree, cabletree_cable):
     backend.clock.sleep(0.5)
     assert backend.arm.tcp_pose() == before
     assert backend.fixed_gripper.last_target_m == 0.0  # holding its last target
+    # the summary says why: the failing grasp's own message
+    assert result.messages.get("gripper.fixed"), result.messages
 
 
 def test_exception_in_a_behaviour_is_reported_and_the_robot_stopped(load_tree,

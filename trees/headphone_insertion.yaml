@@ -1,7 +1,8 @@
 cabletree: 1
 doc: >-
   Follow a headphone cable to its plug, then insert the plug into the jack: follow -> plug
-  felt -> release the fixed gripper -> move over the jack -> align by touch -> insert.
+  felt -> release the fixed gripper -> move over the jack -> align by touch -> insert -> let
+  go of the plug.
 import: [subtrees/follow.yaml, subtrees/insert.yaml]
 main: headphone_insertion
 trees:
@@ -29,3 +30,6 @@ trees:
           ports: {jack_pose: "{jack_pose}"}
         - subtree: align_and_insert
           ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}
+        - behaviour: OpenGripper         # leave the plug in the jack
+          name: let go of the plug
+          params: {gripper: moving}

@@ -352,7 +352,10 @@ class AlignPlug(SkillAction):
                         maximum=0.05),
                   Param("max_force_n", float, 5.0, "stop pushing above this force",
                         minimum=0.0, maximum=50.0),
-                  Param("timeout_s", float, 20.0, "give up after this long", minimum=0.0)],
+                  Param("timeout_s", float, 60.0, "give up after this long", minimum=0.0),
+                  Param("search", bool, True, "search round the aligned place when blocked"),
+                  Param("centring", bool, True,
+                        "centre the TCP over the bore from the plug's shift in the grip")],
           skills=["insert"])
 class InsertPlug(SkillAction):
     """Push the aligned plug down into the jack; SUCCESS when the skill reports it seated."""

@@ -173,6 +173,15 @@ class RobotContext:
             self._skills[name] = SKILL_FACTORIES[name](self)
         return self._skills[name]
 
+    def messages(self) -> dict[str, str]:
+        """Each created skill's last non-empty ``message``, by skill name."""
+        out = {}
+        for name, skill in self._skills.items():
+            message = getattr(skill, "message", "")
+            if isinstance(message, str) and message:
+                out[name] = message
+        return out
+
     def existing(self, name: str) -> Any | None:
         """The skill of that name if this run has created it, else None (never creates)."""
         return self._skills.get(name)

@@ -155,9 +155,16 @@ class FollowSkill:
 
         Always False under the plain ``open-loop`` controller (the baseline without emergency
         regrasps), once about the cable's length has been slid (losing the imprint there
-        is the cable's end, not a fall) and once the plug has been felt.
+        is the cable's end, not a fall) and once the plug has been felt. A cable that ends
+        in a plug is watched to the plug: its end is the plug, felt before it could pass
+        (without this, a cable drifting to the pad's edge over the last tenth carried the
+        plug past the pad centre unfelt).
         """
-        if self.controller_name == "open-loop" or self._near_end():
+        if self.controller_name == "open-loop":
+            return False
+        cable = self.context.config.cable
+        has_plug = cable is not None and cable.plug is not None
+        if self._near_end() and not has_plug:
             return False
         if self.context.skill("plug").detected:
             return False  # the housing in the grip reads unlike the cable: not a fall

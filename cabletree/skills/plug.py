@@ -7,7 +7,9 @@
   and places the pin's tip over the jack's calibrated bore; it re-measures after turning
   (the plug can shift in the grip) and corrects until the tilt left is below a bound.
 - :class:`InsertSkill` pushes the pin down into the bore, watching the shear of the markers:
-  a jammed pin pushes back on the gel, and the skill stops instead of forcing it.
+  a blocked pin pushes back on the gel, and the skill stops instead of forcing it, lifts off
+  and searches round the aligned place by touch; the housing seating on the jack is felt the
+  same way.
 
 Geometry (the plug was felt as its housing reached the pad centre; the pin follows the housing
 along +X of the sensor)::
@@ -42,7 +44,8 @@ if TYPE_CHECKING:
     from cabletree.skills.context import RobotContext
     from cabletree.skills.tactile import TactileReader
 
-__all__ = ["AlignSkill", "InsertSkill", "PlugSkill", "pin_direction", "tip_position", "tip_target"]
+__all__ = ["AlignSkill", "InsertSkill", "PlugSkill", "pin_direction", "search_pattern",
+           "tip_position", "tip_target"]
 
 HOVER_M = 0.004
 """Height of the pin's tip above the bore's top when aligned."""
@@ -99,6 +102,28 @@ def tip_target(jack: Pose, y_m: float, theta_rad: float, tip_distance_m: float,
     tip_world = np.array([jack.x, jack.y, jack.z + hover_m])
     tcp = tip_world - rot.apply(tip_local)
     return Pose(*tcp, *rot.as_rotvec())
+
+
+def search_pattern(step_m: float, rings: int) -> list[tuple[float, float]]:
+    """Places round an aligned position to try when a push is blocked, nearest first.
+
+    Ring ``k`` (1..rings) holds ``6 k`` places at radius ``k * step_m``, so neighbouring places
+    are about ``step_m`` apart everywhere; odd rings are turned by half a place.
+
+    Args:
+        step_m: radial spacing of the rings.
+        rings: how many rings.
+
+    Returns:
+        ``(dx, dy)`` offsets.
+    """
+    places = []
+    for k in range(1, rings + 1):
+        n = 6 * k
+        for i in range(n):
+            a = 2.0 * math.pi * (i + 0.5 * (k % 2)) / n
+            places.append((k * step_m * math.cos(a), k * step_m * math.sin(a)))
+    return places
 
 
 class PlugSkill:
@@ -357,6 +382,18 @@ class InsertSkill:
     """Near the full depth (within :data:`SEAT_TOLERANCE_M`), a change of the load on the gel
     this large, from its level on entering that zone (up or down: the housing meeting the jack
     may relieve the plug's weight on the gel), counts as the seat."""
+    SEARCH_STEP_M = 4e-4
+    """Spacing of the search pattern (rings round the aligned place): under the chamfer's
+    capture range, so some place of the pattern leads the pin in."""
+    SEARCH_RINGS = 3
+    """Rings of the search pattern (6, 12, 18 places: out to 1.2 mm from the aligned place)."""
+    LIFT_M = 1e-3
+    """Lift off the jack's top before shifting to the next place."""
+    CENTRING_GAIN_PER_S = 2.0
+    """TCP speed, per metre of the tip's shift in the grip, that centres the TCP over the
+    bore while pushing (:meth:`_centring`)."""
+    MAX_CENTRING_M_S = 0.002
+    """Bound on that sideways speed."""
     STALL_S = 0.3
     """The arm descending less than a quarter of the slow speed over this long has stalled
     (something under the gripper holds it)."""
@@ -383,14 +420,31 @@ class InsertSkill:
         self._recent_d: list[float] = []
         self._thetas: list[float] = []
         self._progress: list[tuple[float, float]] = []
+        self._push_start_s = 0.0
+        self._phase = "push"
+        self._offsets: list[tuple[float, float]] = []
+        self._search_next = 0
+        self._shallow_m = 0.0
+        self._xy0 = (0.0, 0.0)
+        self._lift_to_z = 0.0
+        self._free_pose: tuple[float, float] | None = None
+        self._last_centring = np.zeros(2)
+        self.centring = True
+        self.motion = context.skill("motion")
+        self.jams: list[str] = []
+        """Why each blocked push of this insertion stopped (the search's history)."""
 
     def start(self, jack_pose: Pose, depth_m: float | None = None, speed_m_s: float = 0.005,
-              max_force_n: float = 5.0, timeout_s: float = 20.0) -> None:
+              max_force_n: float = 5.0, timeout_s: float = 60.0, search: bool = True,
+              centring: bool = True) -> None:
         """Begin pushing down by ``depth_m`` plus the hover height (and the overtravel).
 
         The push takes ``(depth + hover - SLOW_M) / speed + (SLOW_M + OVERTRAVEL_M) /
-        SLOW_M_S`` at most: 14.2 s for the headphone plug's 15 mm at 5 mm/s, inside the
-        default time limit.
+        SLOW_M_S`` at most: 14.2 s for the headphone plug's 15 mm at 5 mm/s. A push blocked
+        short of the seat (the pin on the jack's top: the calibrated jack pose is off by more
+        than the chamfer catches) lifts off and tries the next place of a search pattern
+        (:data:`SEARCH_STEP_M`, :data:`SEARCH_RINGS`), about a second a place; the default
+        time limit leaves room for the whole pattern.
 
         Args:
             jack_pose: the bore (only its height is used: the plug is already over it).
@@ -400,8 +454,13 @@ class InsertSkill:
                 marker displacement, with the sensor's shear compliance taken as 0.1 mm per
                 newton (near the full depth :data:`SEAT_FORCE_N` already counts as seated).
             timeout_s: give up after this long.
+            search: search round the aligned place when blocked (False: fail at once).
+            centring: move the TCP sideways, from the plug's shift in the grip, to relieve
+                the bore's side load on the pin (False: push straight down).
         """
-        self._z0 = self.backend.arm.tcp_pose().z
+        tcp = self.backend.arm.tcp_pose()
+        self._z0 = tcp.z
+        self._xy0 = (tcp.x, tcp.y)
         if depth_m is None:
             depth_m = _plug(self.context).length_m
         self._depth = depth_m + HOVER_M
@@ -415,6 +474,14 @@ class InsertSkill:
         self._d_zone = None
         self._recent_d = []
         self._progress = []
+        self._push_start_s = self._start_s
+        self._phase = "push"
+        self._offsets = search_pattern(self.SEARCH_STEP_M, self.SEARCH_RINGS) if search else []
+        self._free_pose = None
+        self.centring = centring
+        self._search_next = 0
+        self._shallow_m = HOVER_M + 2 * SEAT_TOLERANCE_M
+        self.jams = []
         self._active = True
         self.message = f"inserting {depth_m * 1e3:.1f} mm"
 
@@ -428,12 +495,62 @@ class InsertSkill:
             self.message = (f"seated: pushed {descended * 1e3:.1f} mm down, the housing "
                             f"stopped it ({why})")
             return SkillStatus.SUCCESS
+        if self._search_next < len(self._offsets):
+            self._begin_lift(descended, why)
+            return SkillStatus.RUNNING
         self.message = f"jammed {descended * 1e3:.1f} mm down: {why}"
+        if self._offsets:
+            self.message += f" (searched {len(self._offsets)} places round the bore)"
         return SkillStatus.FAILURE
 
+    def _begin_lift(self, descended: float, why: str) -> None:
+        """Blocked above the seat: lift off (out of the bore if it went in) for the next try."""
+        self.jams.append(why)
+        in_bore = descended > self._shallow_m
+        self._lift_to_z = self._z0 if in_bore else min(self._z0, self.backend.arm.tcp_pose().z
+                                                       + self.LIFT_M)
+        self._phase = "lift"
+        self._active = True
+
+    def _step_search(self) -> SkillStatus:
+        """The lift, then the shift to the next place of the search pattern."""
+        arm = self.backend.arm
+        if self._phase == "lift":
+            if arm.tcp_pose().z >= self._lift_to_z - 5e-5:
+                arm.stop()
+                dx, dy = self._offsets[self._search_next]
+                self._search_next += 1
+                tcp = arm.tcp_pose()
+                target = Pose(self._xy0[0] + dx, self._xy0[1] + dy, tcp.z, tcp.rx, tcp.ry, tcp.rz)
+                self.motion.start_move(target, speed_m_s=0.005, tolerance_m=2e-5, timeout_s=2.0)
+                self._phase = "shift"
+                return SkillStatus.RUNNING
+            arm.set_tcp_velocity([0.0, 0.0, self._speed, 0.0, 0.0, 0.0], 2 * self.period_s)
+            return SkillStatus.RUNNING
+        status = self.motion.step()
+        if status == SkillStatus.RUNNING:
+            return SkillStatus.RUNNING
+        # arrived (or close enough: the move's own limit): push again from here
+        self._phase = "push"
+        self._d0 = None
+        self._d_zone = None
+        self._recent_d = []
+        self._progress = []
+        self._push_start_s = self.backend.clock.now()
+        self._free_pose = None
+        self.reader.poll()  # a frame taken while moving is not a baseline
+        return SkillStatus.RUNNING
+
     def step(self) -> SkillStatus:
-        """One control cycle of the descent."""
+        """One control cycle of the descent (or of the search)."""
         now = self.backend.clock.now()
+        if now - self._start_s > self._timeout_s:
+            self.stop()
+            self.message = (f"insertion timed out after {self._descended() * 1e3:.1f} mm "
+                            f"({self._search_next} places searched)")
+            return SkillStatus.FAILURE
+        if self._phase != "push":
+            return self._step_search()
         descended = self._descended()
         near_seat = descended >= self._depth - SEAT_TOLERANCE_M
         est = self.reader.poll()
@@ -465,7 +582,7 @@ class InsertSkill:
         self._progress.append((now, descended))
         while now - self._progress[0][0] > self.STALL_S:
             self._progress.pop(0)
-        if now - self._start_s > 2.0 * self.STALL_S:
+        if now - self._push_start_s > 2.0 * self.STALL_S:
             moved = descended - self._progress[0][1]
             if moved < 0.25 * SLOW_M_S * self.STALL_S:
                 return self._stopped(descended, f"the arm stalled ({moved * 1e3:.2f} mm in "
@@ -475,17 +592,48 @@ class InsertSkill:
             self.message = (f"pushed {descended * 1e3:.1f} mm down without feeling the "
                             f"housing seat: the pin is not in the bore")
             return SkillStatus.FAILURE
-        if now - self._start_s > self._timeout_s:
-            self.stop()
-            self.message = f"insertion timed out after {descended * 1e3:.1f} mm"
-            return SkillStatus.FAILURE
         speed = self._speed if descended < self._depth - SLOW_M else min(self._speed, SLOW_M_S)
-        self.backend.arm.set_tcp_velocity([0.0, 0.0, -speed, 0.0, 0.0, 0.0], 2 * self.period_s)
+        vx, vy = self._centring(self.reader.latest, descended)
+        self.backend.arm.set_tcp_velocity([vx, vy, -speed, 0.0, 0.0, 0.0], 2 * self.period_s)
         return SkillStatus.RUNNING
+
+    def _tip_offset(self, y_m: float, theta_rad: float) -> np.ndarray:
+        """The pin's tip relative to the TCP (world, horizontal) for a plug at (y, theta)."""
+        tcp = self.backend.arm.tcp_pose()
+        tip = tip_position(tcp, y_m, theta_rad, self.plug.tip_distance_m())
+        return (tip - tcp.position)[:2]
+
+    def _centring(self, est, descended: float) -> tuple[float, float]:
+        """Sideways TCP velocity that relieves the bore's side load on the pin.
+
+        Once the pin is in the bore the bore holds its tip; a TCP off the bore's axis then
+        turns and shifts the plug in the grip, which the gel sees. Moving the TCP by the tip's
+        shift relative to the TCP (from its place when the push began) brings the TCP back
+        over the tip. Only the shift in the pad's plane is seen; the rest is left to the
+        gel's compliance.
+        """
+        if est is None or not (est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M):
+            return 0.0, 0.0
+        if not self.centring:
+            return 0.0, 0.0
+        if self._free_pose is None:
+            self._free_pose = (est.y, est.theta)
+            return 0.0, 0.0
+        if descended < HOVER_M:  # not in contact yet: the plug's pose in the grip is free
+            self._free_pose = (est.y, est.theta)
+            return 0.0, 0.0
+        shift = self._tip_offset(est.y, est.theta) - self._tip_offset(*self._free_pose)
+        v = self.CENTRING_GAIN_PER_S * shift
+        n = float(np.linalg.norm(v))
+        if n > self.MAX_CENTRING_M_S:
+            v *= self.MAX_CENTRING_M_S / n
+        self._last_centring = v
+        return float(v[0]), float(v[1])
 
     def stop(self) -> None:
         """Stop the arm."""
         if self._active:
+            self.motion.stop()
             self.backend.arm.stop()
             self._active = False
 

@@ -18,7 +18,7 @@ trees:
                 params: {timeout_s: 14.0}
                 ports: {jack_pose: "{jack_pose}"}
           - timeout:
-              duration_s: 21.0
+              duration_s: 61.0
               child:
                 behaviour: InsertPlug
                 params: {depth_m: 0.015, speed_m_s: 0.005}   # the pin's length: housing on the top
