@@ -107,6 +107,14 @@ def test_regrasp_hands_the_cable_to_the_fixed_gripper_and_grips_again():
         # asking again without progress is refused instead of looping
         regrasp.start("emergency")
         assert regrasp.step() == SkillStatus.FAILURE and "refused" in regrasp.message
+        assert not regrasp.stuck  # an emergency refusal leaves the follow to go on
+        regrasp.start("regular")
+        assert regrasp.step() == SkillStatus.FAILURE and regrasp.stuck
+        # at the workspace bound with no regrasp possible, following fails instead of
+        # holding still for ever
+        follow.start(speed_m_s=0.025, max_travel_m=0.0)
+        assert _run(backend, follow, 1.0) == SkillStatus.FAILURE
+        assert "stuck at the workspace bound" in follow.message
 
 
 @pytest.mark.slow

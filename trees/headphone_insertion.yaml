@@ -1,8 +1,7 @@
 cabletree: 1
 doc: >-
   Follow a headphone cable to its plug, then insert the plug into the jack: follow -> plug
-  felt -> release the fixed gripper -> move over the jack -> align by touch -> insert -> let
-  go of the plug.
+  felt -> release the fixed gripper -> move over the jack -> align by touch -> insert.
 import: [subtrees/follow.yaml, subtrees/insert.yaml]
 main: headphone_insertion
 trees:
@@ -30,6 +29,3 @@ trees:
           ports: {jack_pose: "{jack_pose}"}
         - subtree: align_and_insert
           ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}
-        - behaviour: OpenGripper         # leave the plug in the jack
-          name: let go of the plug
-          params: {gripper: moving}

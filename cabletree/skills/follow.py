@@ -228,6 +228,11 @@ class FollowSkill:
         bound = self.reach_m() if self.end_within_reach() else self.max_travel_m
         if tcp.x - self.fixed_pose.x >= bound:
             arm.stop()
+            regrasp = self.context.existing("regrasp")
+            if regrasp is not None and getattr(regrasp, "stuck", False):
+                self.message = ("stuck at the workspace bound: the regular regrasp made no "
+                                "progress")
+                return SkillStatus.FAILURE
             self.message = "at the workspace bound"
         else:
             assert self.controller is not None

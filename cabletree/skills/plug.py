@@ -387,6 +387,8 @@ class InsertSkill:
     capture range, so some place of the pattern leads the pin in."""
     SEARCH_RINGS = 3
     """Rings of the search pattern (6, 12, 18 places: out to 1.2 mm from the aligned place)."""
+    RELIEVE_M = 3e-4
+    """Lift after the seat is felt, to take the push's preload off the fingers and the jack."""
     LIFT_M = 1e-3
     """Lift off the jack's top before shifting to the next place."""
     CENTRING_GAIN_PER_S = 2.0
@@ -494,7 +496,12 @@ class InsertSkill:
         if descended >= self._depth - SEAT_TOLERANCE_M:
             self.message = (f"seated: pushed {descended * 1e3:.1f} mm down, the housing "
                             f"stopped it ({why})")
-            return SkillStatus.SUCCESS
+            # back off the push's preload (the fingertips pressed on the jack's face could
+            # not open), not the plug: the pin stays in to within the seat tolerance
+            self._lift_to_z = self.backend.arm.tcp_pose().z + self.RELIEVE_M
+            self._phase = "relieve"
+            self._active = True
+            return SkillStatus.RUNNING
         if self._search_next < len(self._offsets):
             self._begin_lift(descended, why)
             return SkillStatus.RUNNING
@@ -513,8 +520,15 @@ class InsertSkill:
         self._active = True
 
     def _step_search(self) -> SkillStatus:
-        """The lift, then the shift to the next place of the search pattern."""
+        """The relief after the seat; or the lift, then the shift to the next place of the
+        search pattern."""
         arm = self.backend.arm
+        if self._phase == "relieve":
+            if arm.tcp_pose().z >= self._lift_to_z - 2e-5:
+                self.stop()
+                return SkillStatus.SUCCESS
+            arm.set_tcp_velocity([0.0, 0.0, SLOW_M_S, 0.0, 0.0, 0.0], 2 * self.period_s)
+            return SkillStatus.RUNNING
         if self._phase == "lift":
             if arm.tcp_pose().z >= self._lift_to_z - 5e-5:
                 arm.stop()

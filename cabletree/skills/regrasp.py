@@ -109,6 +109,9 @@ class RegraspSkill:
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
+        self.stuck = False
+        """A regular regrasp was refused for want of progress: following cannot go on (the
+        arm is at its bound and the cable cannot be fed on)."""
 
     def start(self, kind: str = "regular", timeout_s: float = 20.0) -> None:
         """Begin a regrasp.
@@ -126,6 +129,7 @@ class RegraspSkill:
         self._stalled = (self._last_slid is not None
                          and slid - self._last_slid < self.config.min_progress_m)
         self._last_slid = slid
+        self.stuck = self.stuck and self._stalled
         self._start_s = self.backend.clock.now()
         self.follow.stop()
         cfg = self.config
@@ -167,6 +171,7 @@ class RegraspSkill:
             return SkillStatus.FAILURE
         if self._stalled:
             self._stalled = False
+            self.stuck = self.kind == "regular"
             self.message = (f"{self.kind} regrasp refused: the cable slid less than "
                             f"{self.config.min_progress_m * 1e3:.0f} mm since the last regrasp")
             return SkillStatus.FAILURE
