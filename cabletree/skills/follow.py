@@ -229,7 +229,7 @@ class FollowSkill:
         if tcp.x - self.fixed_pose.x >= bound:
             arm.stop()
             regrasp = self.context.existing("regrasp")
-            if regrasp is not None and getattr(regrasp, "stuck", False):
+            if regrasp is not None and regrasp.stuck:
                 self.message = ("stuck at the workspace bound: the regular regrasp made no "
                                 "progress")
                 return SkillStatus.FAILURE

@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from cabletree.cables import PlugSpec
 from cabletree.skills.context import SkillStatus, register_skill
-from cabletree.types import Pose
+from cabletree.types import CableEstimate, Pose
 
 if TYPE_CHECKING:
     from cabletree.skills.context import RobotContext
@@ -426,15 +426,11 @@ class InsertSkill:
         self._phase = "push"
         self._offsets: list[tuple[float, float]] = []
         self._search_next = 0
-        self._shallow_m = 0.0
         self._xy0 = (0.0, 0.0)
         self._lift_to_z = 0.0
         self._free_pose: tuple[float, float] | None = None
-        self._last_centring = np.zeros(2)
         self.centring = True
         self.motion = context.skill("motion")
-        self.jams: list[str] = []
-        """Why each blocked push of this insertion stopped (the search's history)."""
 
     def start(self, jack_pose: Pose, depth_m: float | None = None, speed_m_s: float = 0.005,
               max_force_n: float = 5.0, timeout_s: float = 60.0, search: bool = True,
@@ -469,23 +465,25 @@ class InsertSkill:
         self._speed = speed_m_s
         self._start_s = self.backend.clock.now()
         self._timeout_s = timeout_s
-        self._d0 = None
         self._thetas = []
         self._d_limit = max_force_n * 1e-4
         self._d_seat = min(self.SEAT_FORCE_N, max_force_n) * 1e-4
+        self._offsets = search_pattern(self.SEARCH_STEP_M, self.SEARCH_RINGS) if search else []
+        self._search_next = 0
+        self.centring = centring
+        self._begin_push()
+        self._active = True
+        self.message = f"inserting {depth_m * 1e3:.1f} mm"
+
+    def _begin_push(self) -> None:
+        """(Re)start a push from where the TCP is: fresh shear baselines and stall window."""
+        self._phase = "push"
+        self._d0 = None
         self._d_zone = None
         self._recent_d = []
         self._progress = []
-        self._push_start_s = self._start_s
-        self._phase = "push"
-        self._offsets = search_pattern(self.SEARCH_STEP_M, self.SEARCH_RINGS) if search else []
+        self._push_start_s = self.backend.clock.now()
         self._free_pose = None
-        self.centring = centring
-        self._search_next = 0
-        self._shallow_m = HOVER_M + 2 * SEAT_TOLERANCE_M
-        self.jams = []
-        self._active = True
-        self.message = f"inserting {depth_m * 1e3:.1f} mm"
 
     def _descended(self) -> float:
         return self._z0 - self.backend.arm.tcp_pose().z
@@ -503,17 +501,16 @@ class InsertSkill:
             self._active = True
             return SkillStatus.RUNNING
         if self._search_next < len(self._offsets):
-            self._begin_lift(descended, why)
+            self._begin_lift(descended)
             return SkillStatus.RUNNING
         self.message = f"jammed {descended * 1e3:.1f} mm down: {why}"
         if self._offsets:
             self.message += f" (searched {len(self._offsets)} places round the bore)"
         return SkillStatus.FAILURE
 
-    def _begin_lift(self, descended: float, why: str) -> None:
+    def _begin_lift(self, descended: float) -> None:
         """Blocked above the seat: lift off (out of the bore if it went in) for the next try."""
-        self.jams.append(why)
-        in_bore = descended > self._shallow_m
+        in_bore = descended > HOVER_M + 2 * SEAT_TOLERANCE_M
         self._lift_to_z = self._z0 if in_bore else min(self._z0, self.backend.arm.tcp_pose().z
                                                        + self.LIFT_M)
         self._phase = "lift"
@@ -545,13 +542,7 @@ class InsertSkill:
         if status == SkillStatus.RUNNING:
             return SkillStatus.RUNNING
         # arrived (or close enough: the move's own limit): push again from here
-        self._phase = "push"
-        self._d0 = None
-        self._d_zone = None
-        self._recent_d = []
-        self._progress = []
-        self._push_start_s = self.backend.clock.now()
-        self._free_pose = None
+        self._begin_push()
         self.reader.poll()  # a frame taken while moving is not a baseline
         return SkillStatus.RUNNING
 
@@ -611,13 +602,12 @@ class InsertSkill:
         self.backend.arm.set_tcp_velocity([vx, vy, -speed, 0.0, 0.0, 0.0], 2 * self.period_s)
         return SkillStatus.RUNNING
 
-    def _tip_offset(self, y_m: float, theta_rad: float) -> np.ndarray:
+    def _tip_offset(self, tcp: Pose, y_m: float, theta_rad: float) -> np.ndarray:
         """The pin's tip relative to the TCP (world, horizontal) for a plug at (y, theta)."""
-        tcp = self.backend.arm.tcp_pose()
         tip = tip_position(tcp, y_m, theta_rad, self.plug.tip_distance_m())
         return (tip - tcp.position)[:2]
 
-    def _centring(self, est, descended: float) -> tuple[float, float]:
+    def _centring(self, est: CableEstimate, descended: float) -> tuple[float, float]:
         """Sideways TCP velocity that relieves the bore's side load on the pin.
 
         Once the pin is in the bore the bore holds its tip; a TCP off the bore's axis then
@@ -626,22 +616,18 @@ class InsertSkill:
         over the tip. Only the shift in the pad's plane is seen; the rest is left to the
         gel's compliance.
         """
-        if est is None or not (est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M):
+        if not (self.centring and est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M):
             return 0.0, 0.0
-        if not self.centring:
-            return 0.0, 0.0
-        if self._free_pose is None:
+        if self._free_pose is None or descended < HOVER_M:
+            # not in contact yet: the plug's pose in the grip is its free pose
             self._free_pose = (est.y, est.theta)
             return 0.0, 0.0
-        if descended < HOVER_M:  # not in contact yet: the plug's pose in the grip is free
-            self._free_pose = (est.y, est.theta)
-            return 0.0, 0.0
-        shift = self._tip_offset(est.y, est.theta) - self._tip_offset(*self._free_pose)
+        tcp = self.backend.arm.tcp_pose()
+        shift = self._tip_offset(tcp, est.y, est.theta) - self._tip_offset(tcp, *self._free_pose)
         v = self.CENTRING_GAIN_PER_S * shift
         n = float(np.linalg.norm(v))
         if n > self.MAX_CENTRING_M_S:
             v *= self.MAX_CENTRING_M_S / n
-        self._last_centring = v
         return float(v[0]), float(v[1])
 
     def stop(self) -> None:

@@ -94,7 +94,6 @@ class Jack:
                              physicsClientId=client)
             p.setCollisionFilterGroupMask(body, -1, FIXTURE_GROUP, -1, physicsClientId=client)
             self.bodies.append(body)
-        self.body = self.bodies[0]
 
     def _boxes(self):
         o = self.options
@@ -110,7 +109,7 @@ class Jack:
             # straight wall: inner face at rb, from the chamfer's foot to the bottom
             halves.append([half_t, tangential, wall_h])
             positions.append((radial * (rb + half_t) + [0, 0, -c - wall_h]).tolist())
-            orientations.append(yaw.as_quat(canonical=True).tolist())
+            orientations.append(yaw.as_quat().tolist())
             # chamfer: a box tilted 45 deg about the tangent, inner face on the cone
             face_len = c * math.sqrt(2.0)
             tilt = Rotation.from_euler("y", math.pi / 4.0)
@@ -118,12 +117,12 @@ class Jack:
             normal_out = (yaw * tilt).apply([1.0, 0, 0])  # away from the axis, and down
             halves.append([half_t, tangential, face_len / 2.0 + 1e-5])
             positions.append((face_mid + normal_out * half_t).tolist())
-            orientations.append((yaw * tilt).as_quat(canonical=True).tolist())
+            orientations.append((yaw * tilt).as_quat().tolist())
             # top face: a ring standing outside the chamfer's cone, flush with the top
             halves.append([half_t, tangential, self.TOP_RING_M / 2.0])
             positions.append((radial * (rb + c + half_t) + [0, 0, -self.TOP_RING_M / 2.0])
                              .tolist())
-            orientations.append(yaw.as_quat(canonical=True).tolist())
+            orientations.append(yaw.as_quat().tolist())
         # bottom plate
         halves.append([rb + o.wall_m, rb + o.wall_m, 0.001])
         positions.append([0, 0, -o.depth_m - 0.001])
