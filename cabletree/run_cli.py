@@ -44,12 +44,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--record", metavar="FILE.mp4",
                    help="record a video of the scene beside both tactile images (sim)")
     faults = p.add_argument_group("sim faults and set-up")
-    faults.add_argument("--tactile-drop", type=float, default=0.0, metavar="P",
+    faults.add_argument("--faults", metavar="FILE",
+                        help="a faults file (YAML; see cabletree.faults): the flags below "
+                             "override its fields")
+    faults.add_argument("--tactile-drop", type=float, metavar="P",
                         help="probability that a tactile frame is lost (default 0)")
-    faults.add_argument("--tactile-latency", type=float, default=0.0, metavar="S",
+    faults.add_argument("--tactile-latency", type=float, metavar="S",
                         help="extra tactile latency, seconds (default 0)")
-    faults.add_argument("--tactile-noise", type=float, default=0.0, metavar="SIGMA",
+    faults.add_argument("--tactile-noise", type=float, metavar="SIGMA",
                         help="extra image noise, grey levels (default 0)")
+    faults.add_argument("--gripper-lag", type=float, metavar="S",
+                        help="delay before a gripper command reaches the servo (default 0)")
+    faults.add_argument("--arm-noise", type=float, metavar="M_S",
+                        help="std. dev. of a random TCP velocity error, m/s (default 0)")
+    faults.add_argument("--arm-speed-scale", type=float, metavar="X",
+                        help="share of the commanded TCP velocity the arm realises (default 1)")
     faults.add_argument("--jack-clearance", type=float, default=1e-4, metavar="M",
                         help="radial clearance of the jack's bore (default 0.0001)")
     faults.add_argument("--jack-error", type=float, default=0.0, metavar="M",
@@ -225,19 +234,24 @@ def _run(args: argparse.Namespace) -> int:
 def _sim_options(args: argparse.Namespace) -> dict[str, Any]:
     """The sim's fault and set-up options from the command line (validated)."""
     from cabletree.errors import ConfigError
+    from cabletree.faults import FAULT_BOUNDS, SimFaults, load_faults
 
-    checks = (("--tactile-drop", args.tactile_drop, 0.0, 1.0),
-              ("--tactile-latency", args.tactile_latency, 0.0, 5.0),
-              ("--tactile-noise", args.tactile_noise, 0.0, 100.0),
-              ("--jack-clearance", args.jack_clearance, 0.0, 0.01),
-              ("--jack-error", args.jack_error, 0.0, 0.05))
+    checks = [("--jack-clearance", args.jack_clearance, 0.0, 0.01),
+              ("--jack-error", args.jack_error, 0.0, 0.05)]
+    flags = {"tactile_drop": ("--tactile-drop", args.tactile_drop),
+             "tactile_latency_s": ("--tactile-latency", args.tactile_latency),
+             "tactile_noise_sigma": ("--tactile-noise", args.tactile_noise),
+             "gripper_lag_s": ("--gripper-lag", args.gripper_lag),
+             "arm_noise_m_s": ("--arm-noise", args.arm_noise),
+             "arm_speed_scale": ("--arm-speed-scale", args.arm_speed_scale)}
+    checks += [(flag, value, *FAULT_BOUNDS[key]) for key, (flag, value) in flags.items()
+               if value is not None]
     for flag, value, lo, hi in checks:
         if not (lo <= value <= hi):
             raise ConfigError(f"{flag} must be in [{lo:g}, {hi:g}], got {value:g}")
-    tactile = {k: v for k, v in (("drop_probability", args.tactile_drop),
-                                 ("latency_s", args.tactile_latency),
-                                 ("extra_noise_sigma", args.tactile_noise)) if v}
-    return {"tactile_options": tactile or None, "jack_clearance_m": args.jack_clearance,
+    faults = load_faults(args.faults) if args.faults else SimFaults()
+    faults = faults.merged(**{key: value for key, (_, value) in flags.items()})
+    return {"faults": faults, "jack_clearance_m": args.jack_clearance,
             "jack_pose_error_m": args.jack_error}
 
 

@@ -7,7 +7,7 @@ controllers    open-loop, open-loop-regrasp, p, lqr on usb_nylon at 0.025 m/s
 velocities     lqr on usb_nylon at 0.025, 0.045, 0.065 and 0.085 m/s
 cables         lqr at 0.025 m/s on the five paper cables
 insertion      the headphone demo (lqr) with a seeded jack pose error, per jack clearance
-faults         lqr on usb_nylon under tactile frame drops, latency, extra noise, and both
+faults         lqr on usb_nylon under tactile drops, latency, noise, gripper lag, arm error
 all            controllers, velocities, cables and insertion, one report
 =============  ==============================================================================
 
@@ -35,6 +35,7 @@ from cabletree.bench.experiments import (
 )
 from cabletree.cables import PAPER_CABLES
 from cabletree.errors import ConfigError
+from cabletree.faults import load_faults
 
 __all__ = ["SUITES", "PaperSuite"]
 
@@ -88,6 +89,8 @@ def configure_common(parser: argparse.ArgumentParser, default_trials: int) -> No
                         help="also write the report to this file (e.g. docs/results.md)")
     parser.add_argument("--max-time", type=float, default=150.0,
                         help="sim seconds after which a trial stops (default 150)")
+    parser.add_argument("--faults", default=None, metavar="FILE",
+                        help="a faults file (cabletree.faults) applied to every trial")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -102,10 +105,13 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     out = Path(args.out)
+    extra = load_faults(args.faults).to_json() if getattr(args, "faults", None) else {}
     trials: list[Trial] = []
     for suite in suites:
         for t in suite.trials(args.trials):
             t.condition.setdefault("max_time_s", args.max_time)
+            if extra:  # the file's faults under each condition's own
+                t.condition["faults"] = {**extra, **t.condition.get("faults", {})}
             trials.append(t)
     records = run_trials(trials, TRIAL_FN, out, jobs=args.jobs, executor=args.executor,
                          scheduler=args.scheduler, progress=not args.no_progress)
@@ -156,6 +162,18 @@ def summarise(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+FAULT_GRID: tuple[tuple[str, dict[str, float]], ...] = (
+    ("none", {}),
+    ("10% drops", {"tactile_drop": 0.1}),
+    ("50 ms latency", {"tactile_latency_s": 0.05}),
+    ("drops + latency", {"tactile_drop": 0.1, "tactile_latency_s": 0.05}),
+    ("noise sigma 10", {"tactile_noise_sigma": 10.0}),
+    ("gripper lag 30 ms", {"gripper_lag_s": 0.03}),
+    ("arm tracking", {"arm_noise_m_s": 0.003, "arm_speed_scale": 0.9}),
+)
+"""``bench faults``: each case's name and :class:`~cabletree.faults.SimFaults` fields."""
+
+
 def _follow(controller: str, cable: str = "usb_nylon", speed: float = 0.025) -> dict[str, Any]:
     return {"tree": "follow_cable.yaml", "controller": controller, "cable": cable,
             "speed_m_s": speed}
@@ -180,13 +198,13 @@ SUITES: dict[str, PaperSuite] = {
         notes=["Insertion: jack calibrated with a seeded 0.5 mm (std) pose error; success is "
                "the simulator's judgement that the pin is seated."]),
     "faults": PaperSuite(
-        "faults", "LQR on usb_nylon under tactile faults",
-        [{**_follow("lqr"), "fault": name, "tactile": opts} for name, opts in (
-            ("none", {}), ("10% drops", {"drop_probability": 0.1}),
-            ("50 ms latency", {"latency_s": 0.05}),
-            ("drops + latency", {"drop_probability": 0.1, "latency_s": 0.05}),
-            ("noise sigma 10", {"extra_noise_sigma": 10.0}))],
-        by=("controller", "cable", "speed_m_s", "fault")),
+        "faults", "LQR on usb_nylon under injected faults",
+        [{**_follow("lqr"), "fault": name, "faults": opts} for name, opts in FAULT_GRID],
+        by=("controller", "cable", "speed_m_s", "fault"),
+        notes=["Faults (cabletree.faults.SimFaults): tactile frame drops, tactile latency and "
+               "image noise on both sensors; gripper commands delayed on their way to the "
+               "servo; arm tracking: the realised TCP velocity is a share of the command plus "
+               "a random error (0.1 s correlation)."]),
 }
 """The paper's suites (and the faults suite) by name."""
 

@@ -34,7 +34,8 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
     Args:
         condition: ``tree`` (file name in ``trees/`` or a path), ``cable``, ``controller``,
             ``speed_m_s``, optional ``max_time_s`` (default 150), ``jack_clearance_m``,
-            ``jack_pose_error_m``, ``tactile`` (SimTactileSensor options: ``latency_s``,
+            ``jack_pose_error_m``, ``faults`` (:class:`~cabletree.faults.SimFaults` fields),
+            ``tactile`` (SimTactileSensor options, over the faults': ``latency_s``,
             ``drop_probability``, ``extra_noise_sigma``) and ``log_dir`` (keep the run log).
         seed: the trial's seed.
 
@@ -43,6 +44,7 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
     """
     from cabletree.backends.pybullet import SimBackend
     from cabletree.cables import load_cable
+    from cabletree.faults import SimFaults
     from cabletree.runner import run_tree
     from cabletree.skills.context import RobotContext, RunConfig
     from cabletree.tree_loader import load_trees
@@ -58,7 +60,8 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
     backend = SimBackend(cable, seed=seed,
                          jack_clearance_m=float(condition.get("jack_clearance_m", 1e-4)),
                          jack_pose_error_m=float(condition.get("jack_pose_error_m", 0.0)),
-                         tactile_options=condition.get("tactile") or None)
+                         tactile_options=condition.get("tactile") or None,
+                         faults=SimFaults.from_mapping(condition.get("faults") or {}))
     with backend:
         context.backend = backend
         result = run_tree(root, context, max_time_s=float(condition.get("max_time_s", 150.0)),

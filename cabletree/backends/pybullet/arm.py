@@ -25,6 +25,8 @@ __all__ = ["SimArm"]
 
 CONTROL_RATE_HZ = 125.0
 """Rate of the UR5's controller (CB3), used for blocking moves."""
+ARM_NOISE_TAU_S = 0.1
+"""Correlation time of the injected TCP velocity error (:class:`~cabletree.faults.SimFaults`)."""
 
 
 def euler_rates(euler_zxy: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -67,13 +69,27 @@ class SimArm(Arm):
         body: the moving gripper's multibody (its first six joints are the arm).
         clock: the sim clock (blocking moves advance it).
         limits: the envelope.
+        speed_scale: share of the commanded twist realised (fault injection; 1 = exact).
+        noise_m_s: std. dev. of a random linear velocity error while a speed command is in
+            force (fault injection; per axis, correlation time :data:`ARM_NOISE_TAU_S`,
+            renewed at the controller's 125 Hz).
+        seed: seed of that error.
     """
 
-    def __init__(self, body: MovingGripperBody, clock: SimClock, limits: ArmLimits):
+    def __init__(self, body: MovingGripperBody, clock: SimClock, limits: ArmLimits,
+                 speed_scale: float = 1.0, noise_m_s: float = 0.0, seed: int = 0):
         super().__init__(limits, clock.now)
         self.body = body
         self.clock = clock
         self.client = body.client
+        if not (speed_scale > 0 and noise_m_s >= 0):
+            raise ValueError(f"arm faults: speed_scale must be > 0 and noise_m_s >= 0, got "
+                             f"{speed_scale} and {noise_m_s}")
+        self.speed_scale = float(speed_scale)
+        self.noise_m_s = float(noise_m_s)
+        self._rng = np.random.default_rng([int(seed), 0xA53])
+        self._noise = np.zeros(3)
+        self._next_noise_s = -math.inf
         # The TCP's rotation links are massless placeholders; with zero inertia the joint
         # motors could not hold the orientation and the TCP tilted 5-20 deg whenever the arm
         # accelerated with a cable in the grip. A small inertia makes the motors hold it.
@@ -99,12 +115,17 @@ class SimArm(Arm):
         self._motors_stale = True
         self._steady = True
         self._at_rest = True
+        self._noise = np.zeros(3)
+        self._next_noise_s = -math.inf
+        self._applied = np.zeros(6)
         self._apply(np.zeros(6))
 
     # --------------------------------------------------------------- per step
 
     def pre_step(self) -> None:
         """Ramp the TCP twist toward the command in force (called every physics step)."""
+        if self.noise_m_s > 0:
+            self._renew_noise()
         if self._steady and (self._at_rest or self.clock.now() < self._until):
             return  # nothing changes: keep the per-step cost near zero
         goal = self._goal if self.clock.now() < self._until else np.zeros(6)
@@ -124,7 +145,26 @@ class SimArm(Arm):
         self._steady = bool(np.array_equal(self._twist, goal)) and not rotating
         self._at_rest = not np.any(self._twist)
 
+    def _renew_noise(self) -> None:
+        now = self.clock.now()
+        if now < self._next_noise_s:
+            return
+        period = 1.0 / CONTROL_RATE_HZ
+        self._next_noise_s = now + period
+        if self._at_rest and not np.any(self._goal):
+            self._noise = np.zeros(3)  # a UR5 at rest holds its position
+            return
+        a = math.exp(-period / ARM_NOISE_TAU_S)
+        self._noise = a * self._noise + math.sqrt(1.0 - a * a) * self.noise_m_s \
+            * self._rng.standard_normal(3)
+        self._steady = False  # re-apply this step
+
     def _apply(self, twist: np.ndarray) -> None:
+        if self.speed_scale != 1.0 or self.noise_m_s > 0:
+            twist = twist * self.speed_scale
+            if np.any(twist[:3]):
+                twist = twist + np.concatenate([self._noise, np.zeros(3)])
+        self._applied = np.asarray(twist, float)
         euler = self._euler()
         rates = euler_rates(euler, twist[3:]) if np.any(twist[3:]) else np.zeros(3)
         vel = list(twist[:3]) + list(rates)
@@ -148,7 +188,7 @@ class SimArm(Arm):
         return Pose(*pos, *_rotvec(quat))
 
     def _read_tcp_velocity(self) -> np.ndarray:
-        return self._twist.copy()
+        return self._applied.copy()
 
     def _send_tcp_velocity(self, twist: np.ndarray, accel_m_s2: float, duration_s: float) -> None:
         self._goal = np.asarray(twist, float).copy()

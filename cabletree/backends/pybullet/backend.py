@@ -55,6 +55,7 @@ from cabletree.backends.pybullet.truth import SAMPLE_RATE_HZ, GroundTruth
 from cabletree.backends.pybullet.world import PhysicsOptions, World
 from cabletree.cables import CableSpec, load_cable
 from cabletree.errors import BackendError
+from cabletree.faults import SimFaults
 from cabletree.types import PadContact, Pose, SensorGeometry
 
 __all__ = [
@@ -128,7 +129,9 @@ class SimBackend(Backend):
         jack_pose_error_m: std. dev. of the seeded x/y error of the true jack pose against the
             calibrated one.
         tactile: create tactile sensors (``False`` for physics-only runs and benchmarks).
-        tactile_options: keyword options for ``SimTactileSensor``.
+        tactile_options: keyword options for ``SimTactileSensor`` (over those of ``faults``).
+        faults: injected faults (:class:`~cabletree.faults.SimFaults`: tactile drops, latency
+            and noise, gripper command lag, arm tracking error).
         physics: solver settings.
         rope_options: rope discretisation.
         servo_options: gripper drive model.
@@ -141,7 +144,7 @@ class SimBackend(Backend):
     def __init__(self, cable: CableSpec | str = "usb_nylon", seed: int = 0, gui: bool = False,
                  limits: SafetyLimits | None = None, jack_clearance_m: float = 1e-4,
                  jack_pose_error_m: float = 0.0, tactile: bool = True,
-                 tactile_options: Mapping | None = None,
+                 tactile_options: Mapping | None = None, faults: SimFaults | None = None,
                  physics: PhysicsOptions | None = None,
                  rope_options: RopeOptions | None = None,
                  servo_options: ServoOptions | None = None, randomise: bool = True,
@@ -161,7 +164,8 @@ class SimBackend(Backend):
         self.randomise = randomise
         self.spread = spread or InitialSpread()
         self.tactile_enabled = tactile
-        self.tactile_options = dict(tactile_options or {})
+        self.faults = faults or SimFaults()
+        self.tactile_options = {**self.faults.tactile_options(), **dict(tactile_options or {})}
         self.world = World(physics or PhysicsOptions(), gui=gui)
         self._clock = SimClock(self.world)
         self._sensors: dict[str, TactileSensor] | None = None
@@ -244,9 +248,14 @@ class SimBackend(Backend):
         jp = JACK_POSE
         self.jack_true_pose = Pose(jp.x + err[0], jp.y + err[1], jp.z, jp.rx, jp.ry, jp.rz)
         self.jack = Jack(c, self.jack_true_pose, self.jack_options)
-        self._arm = SimArm(self.moving_body, self._clock, self.limits.arm)
-        self._moving = SimGripper(self.moving_body, self.limits.moving_gripper, "moving")
-        self._fixed = SimGripper(self.fixed_body, self.limits.fixed_gripper, "fixed")
+        faults = self.faults
+        self._arm = SimArm(self.moving_body, self._clock, self.limits.arm,
+                           speed_scale=faults.arm_speed_scale, noise_m_s=faults.arm_noise_m_s,
+                           seed=self.seed)
+        self._moving = SimGripper(self.moving_body, self.limits.moving_gripper, "moving",
+                                  now=self._clock.now)
+        self._fixed = SimGripper(self.fixed_body, self.limits.fixed_gripper, "fixed",
+                                 now=self._clock.now)
         self._truth = GroundTruth(self)
         self._place_cable(rng)
         self._install_step_hook()
@@ -254,6 +263,8 @@ class SimBackend(Backend):
         self._swing(rng)
         self._clock.reset()
         self._arm.reset()
+        for gripper in (self._moving, self._fixed):  # the set-up's grasps are not lagged
+            gripper.lag_s = faults.gripper_lag_s
         self._truth.reset_tracking()
         self._truth.sample()
         _log.info("sim reset (seed %d): %s", self.seed, self.model_summary())
@@ -273,7 +284,8 @@ class SimBackend(Backend):
                 "solver_iterations": self.world.options.solver_iterations,
                 "bending_stiffness_nm_per_rad": rope.stiffness,
                 "inertia_scale": rope.inertia_scale,
-                "chain_stretch": self._truth.chain_stretch()}
+                "chain_stretch": self._truth.chain_stretch(),
+                "faults": self.faults.to_json()}
 
     def _place_cable(self, rng: np.random.Generator) -> None:
         rope = self.rope
@@ -341,6 +353,7 @@ class SimBackend(Backend):
 
     def _install_step_hook(self) -> None:
         servo, arm = self.moving_body.servo, self._arm
+        lagged = (self._moving, self._fixed) if self.faults.gripper_lag_s > 0 else ()
         fixed, truth = self.fixed_body, self._truth
         world = self.world
         fixed_every = max(1, round(1.0 / (60.0 * world.dt)))
@@ -350,6 +363,8 @@ class SimBackend(Backend):
         def pre_step() -> None:
             # the bending springs run inside PyBullet; the finger force law, the arm's ramp
             # and low-rate bookkeeping run here
+            for gripper in lagged:
+                gripper.pre_step()
             servo.step()
             arm.pre_step()
             k = state["k"] = state["k"] + 1

@@ -26,6 +26,8 @@ there, and the contacts would cost simulation time).
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -414,17 +416,42 @@ class SimGripper(Gripper):
         body: a :class:`MovingGripperBody` or :class:`FixedGripperBody`.
         limits: width/current envelope.
         name: ``"moving"`` or ``"fixed"``.
+        now: the sim clock's ``now`` (needed only with a command lag).
+        lag_s: delay before a command reaches the servo (fault injection: a slow bus).
     """
 
-    def __init__(self, body, limits: GripperLimits, name: str):
+    def __init__(self, body, limits: GripperLimits, name: str,
+                 now: Callable[[], float] | None = None, lag_s: float = 0.0):
         super().__init__(limits, name)
         self.body = body
+        if lag_s > 0 and now is None:
+            raise ValueError(f"gripper '{name}': a command lag needs the clock's now()")
+        self.lag_s = float(lag_s)
+        self._now = now
+        self._pending: deque[tuple[float, float, float]] = deque()
 
     def _send_width(self, width_m: float, current_ma: float) -> None:
+        if self.lag_s > 0:
+            assert self._now is not None
+            self._pending.append((self._now() + self.lag_s, width_m, current_ma))
+            return
+        self._deliver(width_m, current_ma)
+
+    def _deliver(self, width_m: float, current_ma: float) -> None:
         if isinstance(self.body, MovingGripperBody):
             self.body.servo.set_target(width_m, current_ma)
         else:
             self.body.set_target(width_m, current_ma)
+
+    def pre_step(self) -> None:
+        """Hand lagged commands that are due to the servo (called every physics step)."""
+        if not self._pending:
+            return
+        assert self._now is not None
+        now = self._now()
+        while self._pending and self._pending[0][0] <= now:
+            _, width, current = self._pending.popleft()
+            self._deliver(width, current)
 
     def _read_width(self) -> float:
         return self.body.width_m()
