@@ -7,10 +7,13 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from cabletree.backends.pybullet import SimBackend
 from cabletree.bench.paper import FAULT_GRID, FAULTS
-from cabletree.errors import ConfigError
+from cabletree.errors import CabletreeError, ConfigError
 from cabletree.faults import FAULT_BOUNDS, SimFaults, load_faults
 
 
@@ -120,3 +123,25 @@ def test_arm_realises_a_share_of_the_command_plus_a_seeded_error():
     assert not np.allclose(noisy, other, atol=1e-5)
     # 1 s of a 5 mm/s error with 0.1 s correlation: a few mm off the straight line
     assert 2e-4 < np.linalg.norm(noisy[1:]) < 1.5e-2
+
+
+_scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                     st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+                     st.lists(st.integers(), max_size=2))
+_documents = st.one_of(
+    st.dictionaries(st.sampled_from([*FAULT_BOUNDS, "tactile", "lag"]), _scalars, max_size=7),
+    _scalars)
+
+
+@settings(max_examples=300, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(_documents)
+def test_fuzzed_faults_files_raise_only_config_errors(tmp_path, doc):
+    path = tmp_path / "faults.yaml"
+    path.write_text(yaml.safe_dump(doc, allow_unicode=True))
+    try:
+        faults = load_faults(path)
+    except CabletreeError:
+        return
+    for name, (lo, hi) in FAULT_BOUNDS.items():
+        assert lo <= getattr(faults, name) <= hi
