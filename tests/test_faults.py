@@ -145,3 +145,10 @@ def test_fuzzed_faults_files_raise_only_config_errors(tmp_path, doc):
         return
     for name, (lo, hi) in FAULT_BOUNDS.items():
         assert lo <= getattr(faults, name) <= hi
+
+
+def test_the_shipped_example_faults_file_loads():
+    from pathlib import Path
+
+    faults = load_faults(Path(__file__).resolve().parent.parent / "examples" / "faults.yaml")
+    assert faults.any and faults.gripper_lag_s == 0.03

@@ -63,6 +63,10 @@ class RegraspConfig:
             after the hand-over); sliding does not centre it: the pad drags the cable along.
         max_recentre_rounds: sense/release/re-centre/grip rounds at most (the opened fingers
             still drag the cable, which rests on the lower pad, part of the way).
+        min_gain_m: a further round only if the last one brought the cable at least this
+            much nearer the pad centre (near the cable's end the opened fingers dragged the
+            short, light remainder along and turned it: each round left it further off, and
+            after three it lay at 60 deg, 15 mm off, and was lost at the next grasp).
     """
 
     hold_current_ma = 600.0
@@ -76,6 +80,7 @@ class RegraspConfig:
     min_progress_m = 0.005
     recentre_above_m = 0.0015
     max_recentre_rounds = 3
+    min_gain_m = 0.0003
 
 
 class RegraspSkill:
@@ -106,6 +111,7 @@ class RegraspSkill:
         self._moving_y = 0.0
         self._recentre = False
         self._rounds = 1
+        self._sensed_y_m = math.inf
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
@@ -161,6 +167,7 @@ class RegraspSkill:
         ]
         self._index = -1
         self._rounds = 1
+        self._sensed_y_m = math.inf
         self._advance()
 
     def step(self) -> SkillStatus:
@@ -244,6 +251,11 @@ class RegraspSkill:
         if est is not None and est.valid and abs(est.y) < 0.0075:
             self._moving_y = est.y
             self._recentre = abs(est.y) > self.config.recentre_above_m
+            if self._rounds > 1 and abs(est.y) > self._sensed_y_m - self.config.min_gain_m:
+                # the last round dragged the cable along (or turned it) instead of centring
+                # it: another would make it worse, so grip it where it lies
+                self._recentre = False
+            self._sensed_y_m = abs(est.y)
             return SkillStatus.SUCCESS
         if self.backend.clock.now() - self._phase_start > self.config.calm_s + 0.5:
             return SkillStatus.SUCCESS  # no imprint: keep the grip as it is
