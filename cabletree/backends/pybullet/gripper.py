@@ -270,8 +270,9 @@ class FixedGripperBody:
     """The gripper on the table; grips by a weld (module notes).
 
     Closing on the cable (the target below the cable's width, the cable within the jaws)
-    fixes the capsule under the pad centre to the world with a ``JOINT_FIXED`` constraint,
-    pulled into the jaws' plane; opening (target at or above the cable's width) removes it.
+    fixes the capsule under the pad centre to the world with a ``JOINT_FIXED`` constraint once
+    a closing finger meets it; the constraint's anchor then follows the fingers into the jaws'
+    plane at their speed. Opening (target at or above the cable's width) removes it.
     The fingers move at the servo's speed and stop on the cable; the squeeze force follows
     the same law as the moving gripper's (``K (d - target) / 2``, clamped by the current).
 
@@ -315,6 +316,7 @@ class FixedGripperBody:
         self.squeeze_n = 0.0
         self.constraint: int | None = None
         self.held_segment: int | None = None
+        self._weld_local: np.ndarray | None = None
         self._shown = -1.0
 
     def set_target(self, width_m: float, current_ma: float) -> None:
@@ -329,27 +331,48 @@ class FixedGripperBody:
     def update(self, elapsed_s: float) -> None:
         """Move the fingers toward the target and make or break the weld."""
         d = self.rope.radius_m * 2.0
+        step = self.options.max_speed_m_s * 2.0 * elapsed_s
         if self.constraint is not None:
             if self.target_m >= d:
                 self.release()
             else:
-                self.squeeze_n = min(self.options.stiffness_n_per_m * (d - self.target_m) / 2.0,
-                                     self.max_force_n)
+                if self.width_now_m > d:  # still closing: sweep the cable into the jaws
+                    self.width_now_m = max(self.width_now_m - step, d)
+                    self._sweep()
+                    self._show()
+                self.squeeze_n = 0.0 if self.width_now_m > d else min(
+                    self.options.stiffness_n_per_m * (d - self.target_m) / 2.0,
+                    self.max_force_n)
                 return
-        step = self.options.max_speed_m_s * 2.0 * elapsed_s
         goal = self.target_m
         if goal < self.width_now_m and goal < d and self.width_now_m > d:
-            # closing: whatever lies between the fingers is swept into the jaws and gripped
+            # closing: a finger meets a cable lying between the jaws once the opening has
+            # shrunk to its offset from their plane, and sweeps it into that plane as it
+            # closes on (at the fingers' speed: an instant snap yanked a cable that hung a
+            # few mm below the jaws out of the moving gripper)
+            after = max(self.width_now_m - step, d, goal)
             hit = self._under_pad()
-            if hit is not None:
-                self.width_now_m = d
-                self._weld(*hit)
-                self.squeeze_n = min(self.options.stiffness_n_per_m * (d - goal) / 2.0,
-                                     self.max_force_n)
+            if hit is not None and abs(hit[3]) + self.rope.radius_m >= after / 2.0 - 1e-9:
+                self.width_now_m = after
+                self._weld(*hit[:3])
+                if self.width_now_m <= d:
+                    self.squeeze_n = min(self.options.stiffness_n_per_m * (d - goal) / 2.0,
+                                         self.max_force_n)
                 self._show()
                 return
         self.width_now_m += min(max(goal - self.width_now_m, -step), step)
         self._show()
+
+    def _sweep(self) -> None:
+        """Move the weld's anchor toward the jaws' plane as far as the opening forces it."""
+        if self.constraint is None or self._weld_local is None:
+            return
+        local = self._weld_local.copy()
+        reach = max(self.width_now_m / 2.0 - self.rope.radius_m, 0.0)
+        local[2] = min(max(local[2], -reach), reach)
+        goal = self.pose.position + self.rotation.apply(local)
+        p.changeConstraint(self.constraint, jointChildPivot=goal.tolist(),
+                           maxForce=self.WELD_MAX_FORCE_N, physicsClientId=self.client)
 
     def _show(self) -> None:
         if self.width_now_m != self._shown:  # only touch PyBullet when the fingers move
@@ -358,8 +381,9 @@ class FixedGripperBody:
                                   physicsClientId=self.client)
             self._shown = self.width_now_m
 
-    def _under_pad(self) -> tuple[int, float, np.ndarray] | None:
-        """The cable segment under the pad centre: ``(segment, along_m, quat)`` or None."""
+    def _under_pad(self) -> tuple[int, float, np.ndarray, float] | None:
+        """The cable segment under the pad centre: ``(segment, along_m, quat, z)`` (``z``: the
+        cable's offset from the jaws' plane) or None."""
         rope = self.rope
         nodes, quats = rope.link_frames()
         centre = self.pose.position
@@ -373,14 +397,16 @@ class FixedGripperBody:
         if (abs(local[0]) > lx / 2.0 + self.CAPTURE_MARGIN_M or abs(local[1]) > ly / 2.0
                 or abs(local[2]) > self.width_now_m / 2.0 + rope.radius_m):
             return None
-        return k, float(t[k] * rope.segment_m), np.asarray(quats[k])
+        return k, float(t[k] * rope.segment_m), np.asarray(quats[k]), float(local[2])
 
     def _weld(self, segment: int, along_m: float, quat: np.ndarray) -> None:
         rope, c = self.rope, self.client
         nodes, _ = rope.link_frames()
         point = nodes[segment] + Rotation.from_quat(quat).apply([along_m, 0, 0])
         local = self.rotation.inv().apply(point - self.pose.position)
-        local[2] = 0.0  # the closing fingers centre the cable between them
+        self._weld_local = local.copy()
+        reach = max(self.width_now_m / 2.0 - rope.radius_m, 0.0)
+        local[2] = min(max(local[2], -reach), reach)  # the finger that met it pushes it in
         goal = self.pose.position + self.rotation.apply(local)
         # createConstraint takes the pivot relative to the link's centre of mass, which is
         # half a segment along the capsule from its frame
@@ -397,6 +423,7 @@ class FixedGripperBody:
             p.removeConstraint(self.constraint, physicsClientId=self.client)
         self.constraint = None
         self.held_segment = None
+        self._weld_local = None
         self.squeeze_n = 0.0
 
     def width_m(self) -> float:
