@@ -93,6 +93,11 @@ class Jack:
             p.changeDynamics(body, -1, lateralFriction=0.3, collisionMargin=1e-5,
                              physicsClientId=client)
             p.setCollisionFilterGroupMask(body, -1, FIXTURE_GROUP, -1, physicsClientId=client)
+            for other in self.bodies:
+                # the parts overlap where they meet and never move: without this PyBullet
+                # tested every box of one part against every box of another each step, 40 %
+                # of a following episode's physics time (measured: 560 -> 330 us a step)
+                p.setCollisionFilterPair(body, other, -1, -1, 0, physicsClientId=client)
             self.bodies.append(body)
 
     def _boxes(self):
