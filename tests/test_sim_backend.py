@@ -200,3 +200,21 @@ def test_bench_speed_cli_prints_json(capsys):
     assert out["real_time_factor"] > 0 and out["steps_per_s"] > 0
     assert out["sim_time_s"] == pytest.approx(0.5, abs=0.01)
     assert out["max_chain_stretch"] < 0.01
+
+
+def test_fixed_gripper_takes_the_cable_when_its_fingers_reach_it(sim):
+    sim.reset(0)
+    body = sim.fixed_body
+    sim.fixed_gripper.open()
+    sim.clock.sleep(1.0)
+    assert not body.holding() and body.width_m() == pytest.approx(0.100)
+    moving_width = sim.moving_gripper.width()
+    sim.fixed_gripper.close(600.0)
+    sim.clock.sleep(0.2)
+    # the fingers close at the servo speed (0.1 m/s each): not on the cable yet
+    assert not body.holding() and 0.03 < body.width_m() < 0.08
+    sim.clock.sleep(0.6)
+    assert body.holding() and body.width_m() == pytest.approx(sim.cable.diameter_m)
+    # taken where the cable lay in the jaws' plane: nothing yanked, the moving grip unchanged
+    assert abs(body._weld_local[2]) <= body.FLAT_TOLERANCE_M
+    assert sim.moving_gripper.width() == pytest.approx(moving_width, abs=5e-4)

@@ -289,6 +289,8 @@ class FixedGripperBody:
     """Strength of the weld (far above any friction the moving gripper can apply)."""
     CAPTURE_MARGIN_M = 0.006
     """The fingers are longer than the gel along x: cable this far beyond the pad is caught."""
+    FLAT_TOLERANCE_M = 0.0005
+    """A cable whose centreline is within this of the jaws' plane lies in it."""
 
     def __init__(self, client: int, pose: Pose, geometry: SensorGeometry,
                  servo: ServoOptions, rope):
@@ -382,22 +384,36 @@ class FixedGripperBody:
             self._shown = self.width_now_m
 
     def _under_pad(self) -> tuple[int, float, np.ndarray, float] | None:
-        """The cable segment under the pad centre: ``(segment, along_m, quat, z)`` (``z``: the
-        cable's offset from the jaws' plane) or None."""
+        """Where the closing jaws take the cable: ``(segment, along_m, quat, z)`` (``z``: the
+        cable's offset from the jaws' plane) or None when no cable lies between them.
+
+        Of the cable between the jaws, the point nearest the pad centre among those already
+        lying in the jaws' plane (within :data:`FLAT_TOLERANCE_M`), else the point nearest
+        the centre. A cable handed over by the moving gripper often leaves its pads level
+        and bends down a few mm within the jaws' reach (the rope bends at its joints, 4 cm
+        apart); taking the bent-down part and lifting it into the plane levered the moving
+        fingers open, where a real cable would bend over a few mm instead.
+        """
         rope = self.rope
         nodes, quats = rope.link_frames()
         centre = self.pose.position
         a, ab = nodes[:-1], np.diff(nodes, axis=0)
-        t = np.clip(np.einsum("ij,ij->i", centre - a, ab) / np.einsum("ij,ij->i", ab, ab),
-                    0.0, 1.0)
-        closest = a + ab * t[:, None]
-        k = int(np.argmin(np.sum((closest - centre) ** 2, axis=1)))
-        local = self.rotation.inv().apply(closest[k] - centre)
+        u = np.linspace(0.0, 1.0, max(2, round(rope.segment_m / 1e-3) + 1))
+        points = a[:, None, :] + ab[:, None, :] * u[None, :, None]
+        local = self.rotation.inv().apply((points - centre).reshape(-1, 3)).reshape(
+            points.shape)
         lx, ly = self.geometry.size_m
-        if (abs(local[0]) > lx / 2.0 + self.CAPTURE_MARGIN_M or abs(local[1]) > ly / 2.0
-                or abs(local[2]) > self.width_now_m / 2.0 + rope.radius_m):
+        inside = ((np.abs(local[..., 0]) <= lx / 2.0 + self.CAPTURE_MARGIN_M)
+                  & (np.abs(local[..., 1]) <= ly / 2.0)
+                  & (np.abs(local[..., 2]) <= self.width_now_m / 2.0 + rope.radius_m))
+        if not inside.any():
             return None
-        return k, float(t[k] * rope.segment_m), np.asarray(quats[k]), float(local[2])
+        flat = inside & (np.abs(local[..., 2]) <= self.FLAT_TOLERANCE_M)
+        pick = flat if flat.any() else inside
+        dist = np.where(pick, np.sum(local ** 2, axis=-1), np.inf)
+        k, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        return int(k), float(u[j] * rope.segment_m), np.asarray(quats[k]), \
+            float(local[k, j, 2])
 
     def _weld(self, segment: int, along_m: float, quat: np.ndarray) -> None:
         rope, c = self.rope, self.client
