@@ -206,6 +206,7 @@ def _run(args: argparse.Namespace) -> int:
     with open_backend(args.backend, cable=cable, seed=args.seed, gui=args.gui,
                       hardware=args.hardware, sim_options=sim_options) as backend:
         context.backend = backend
+        faults = getattr(backend, "faults", None)
         if args.record:
             from cabletree.viz import VideoRecorder
 
@@ -223,7 +224,10 @@ def _run(args: argparse.Namespace) -> int:
     if result.exception is not None and not isinstance(result.exception, CabletreeError):
         raise result.exception  # a bug, not a user error: keep its traceback
     if args.json:
-        print(json.dumps(result.to_json()))
+        out = result.to_json()
+        if faults is not None:
+            out["faults"] = faults.to_json()  # the injected faults (sim), beyond none
+        print(json.dumps(out))
     else:
         _print_summary(result)
     if result.exception is not None:

@@ -65,3 +65,18 @@ def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):
     again = run_suites([suite], args)
     assert [t["wall_time_s"] for t in again["trials"]] == \
         [t["wall_time_s"] for t in result["trials"]]
+
+
+def test_a_faults_file_reaches_every_trial_of_a_suite(tmp_path):
+    tree = tmp_path / "tiny.yaml"
+    tree.write_text(TINY_TREE)
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("gripper_lag_s: 0.02\narm_speed_scale: 0.9\n")
+    suite = PaperSuite("tiny", "a tiny suite", [
+        {"tree": str(tree), "controller": "p", "cable": "usb_nylon", "speed_m_s": 0.025}])
+    args = argparse.Namespace(trials=1, jobs=1, out=str(tmp_path / "out"), executor="local",
+                              scheduler=None, report=None, max_time=5.0, no_progress=True,
+                              faults=str(faults))
+    (trial,) = run_suites([suite], args)["trials"]
+    assert trial["status"] == "success"
+    assert trial["faults"] == {"gripper_lag_s": 0.02, "arm_speed_scale": 0.9}

@@ -40,7 +40,8 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
         seed: the trial's seed.
 
     Returns:
-        The ``run --json`` fields and ``trajectory`` (``[[t, x, y], ...]``).
+        The ``run --json`` fields, ``trajectory`` (``[[t, x, y], ...]``) and ``faults`` (the
+        injected faults that differ from none).
     """
     from cabletree.backends.pybullet import SimBackend
     from cabletree.cables import load_cable
@@ -57,11 +58,12 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
     context = RobotContext(None, config)
     root = trees.build(context, None)
     log = _TrajectoryLog(condition.get("log_dir"), meta={"condition": condition, "seed": seed})
+    faults = SimFaults.from_mapping(condition.get("faults") or {})
     backend = SimBackend(cable, seed=seed,
                          jack_clearance_m=float(condition.get("jack_clearance_m", 1e-4)),
                          jack_pose_error_m=float(condition.get("jack_pose_error_m", 0.0)),
                          tactile_options=condition.get("tactile") or None,
-                         faults=SimFaults.from_mapping(condition.get("faults") or {}))
+                         faults=faults)
     with backend:
         context.backend = backend
         result = run_tree(root, context, max_time_s=float(condition.get("max_time_s", 150.0)),
@@ -69,6 +71,7 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
     out = result.to_json()
     out["trajectory"] = log.trajectory
     out["speed_m_s"] = config.speed_m_s
+    out["faults"] = faults.to_json()
     return out
 
 
