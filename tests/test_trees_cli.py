@@ -64,6 +64,16 @@ def test_run_user_errors_exit_2(tmp_path, capsys, argv, message):
     assert message in capsys.readouterr().err
 
 
+def test_run_with_a_bad_cable_file_exits_2_naming_file_and_field(tmp_path, capsys):
+    cable = tmp_path / "cable.yaml"
+    cable.write_text("length_m: 1.0\ndiameter_m: 0.004\nlinear_density_kg_per_m: -0.03\n"
+                     "bending_stiffness_nm2: 3.0e-4\nfriction: 0.6\n")
+    assert main(["run", "trees/follow_cable.yaml", "--cable", str(cable)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert f"{cable}:3:" in err and "linear_density_kg_per_m" in err
+
+
 @pytest.fixture
 def patched_backend(monkeypatch):
     opened = []
