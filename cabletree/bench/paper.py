@@ -169,9 +169,11 @@ FAULT_GRID: tuple[tuple[str, dict[str, float]], ...] = (
     ("drops + latency", {"tactile_drop": 0.1, "tactile_latency_s": 0.05}),
     ("noise sigma 10", {"tactile_noise_sigma": 10.0}),
     ("gripper lag 30 ms", {"gripper_lag_s": 0.03}),
-    ("arm tracking", {"arm_noise_m_s": 0.003, "arm_speed_scale": 0.9}),
+    ("arm tracking", {"arm_noise_m_s": 0.001, "arm_speed_scale": 0.95}),
 )
-"""``bench faults``: each case's name and :class:`~cabletree.faults.SimFaults` fields."""
+"""``bench faults``: each case's name and :class:`~cabletree.faults.SimFaults` fields. The arm
+case is a UR-class arm's speedL tracking (a few % slow, ~1 mm/s jitter); a harsher one (3 mm/s,
+0.9 of the command) is a ``--faults`` file away and loses the cable more often."""
 
 
 def _follow(controller: str, cable: str = "usb_nylon", speed: float = 0.025) -> dict[str, Any]:
