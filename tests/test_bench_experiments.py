@@ -89,3 +89,12 @@ def test_dask_executor_gives_the_same_results(tmp_path, monkeypatch):
     local = run_trials(trials(), FN, tmp_path / "a", jobs=1, progress=False)
     dask = run_trials(trials(), FN, tmp_path / "b", jobs=2, executor="dask", progress=False)
     assert [r["followed_fraction"] for r in local] == [r["followed_fraction"] for r in dask]
+
+
+def test_report_rows_name_their_fault_case(tmp_path):
+    rows = [{"controller": "lqr", "cable": "usb_nylon", "speed_m_s": 0.025, "fault": name,
+             "suite": "faults", "trials": 5, "followed_fraction": f,
+             "followed_fraction_std": 0.0} for name, f in (("none", 1.0), ("50 ms latency", 0.8))]
+    text = write_report(tmp_path, "Faults", rows, argv=["bench", "faults"]).read_text()
+    assert "| fault | controller |" in text and "suite" not in text.split("Command")[1]
+    assert "| 50 ms latency | lqr | usb_nylon | 0.025 | 5 | 0.800 ± 0.000 |" in text

@@ -43,6 +43,8 @@ WORKSPACE_M = 0.45
 """The moving gripper's workspace along the cable (normalises distance per regrasp)."""
 
 CONDITION_KEYS = ("controller", "cable", "speed_m_s")
+REPORT_EXTRA_KEYS = ("suite", "fault", "jack_clearance_m")
+"""Condition keys shown as report columns when an aggregate carries them."""
 
 
 def trial_seed(suite: str, condition: Mapping[str, Any], index: int) -> int:
@@ -364,13 +366,19 @@ def write_report(out_dir: str | Path, title: str, aggregates: Sequence[Mapping[s
     shown = [m for m in ("followed_fraction", "distance_per_regrasp_norm", "velocity_norm",
                          "regrasps", "emergency_regrasps", "inserted")
              if any(m in r for r in aggregates)]
-    heads = ["controller", "cable", "speed (m/s)", "trials", *shown]
+    # condition keys beyond the usual three (a fault case, a jack clearance, the suite of a
+    # multi-suite report) get a column each, so that every row says what it measured
+    extra = [k for k in REPORT_EXTRA_KEYS if any(r.get(k) not in (None, "") for r in aggregates)]
+    if len({r.get("suite") for r in aggregates}) < 2 and "suite" in extra:
+        extra.remove("suite")
+    heads = [*extra, "controller", "cable", "speed (m/s)", "trials", *shown]
     lines.append("| " + " | ".join(heads) + " |")
     lines.append("|" + "---|" * len(heads))
     for r in aggregates:
-        cells = [str(r.get("controller", "")), str(r.get("cable", "")),
-                 f"{r.get('speed_m_s', '')}", f"{r['trials']}"
-                 + (f" ({r['errors']} errors)" if r.get("errors") else "")]
+        cells = [str(r.get(k, "")) for k in extra]
+        cells += [str(r.get("controller", "")), str(r.get("cable", "")),
+                  f"{r.get('speed_m_s', '')}", f"{r['trials']}"
+                  + (f" ({r['errors']} errors)" if r.get("errors") else "")]
         cells += [_fmt(r, m) for m in shown]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
