@@ -127,8 +127,6 @@ def load_faults(path: str | Path) -> SimFaults:
         if key not in FAULT_BOUNDS:
             raise ConfigError(f"unknown fault{did_you_mean(str(key), FAULT_BOUNDS)}",
                               marks.get(str(key), Location(src)), str(key))
-    values = {key: get_number(data, key, source=src, marks=marks, default=default,
-                              minimum=lo, maximum=hi)
-              for key, (lo, hi) in FAULT_BOUNDS.items()
-              for default in (getattr(SimFaults, key),)}
-    return SimFaults(**values)
+    return SimFaults(**{key: get_number(data, key, source=src, marks=marks,
+                                        default=getattr(SimFaults, key), minimum=lo, maximum=hi)
+                        for key, (lo, hi) in FAULT_BOUNDS.items()})

@@ -12,6 +12,21 @@ from cabletree.errors import CabletreeError, Location, TreeError
 __all__ = ["add_parser"]
 
 
+FAULT_FLAGS = (
+    ("--tactile-drop", "tactile_drop", "P", "probability that a tactile frame is lost (default 0)"),
+    ("--tactile-latency", "tactile_latency_s", "S", "extra tactile latency, seconds (default 0)"),
+    ("--tactile-noise", "tactile_noise_sigma", "SIGMA",
+     "extra image noise, grey levels (default 0)"),
+    ("--gripper-lag", "gripper_lag_s", "S",
+     "delay before a gripper command reaches the servo (default 0)"),
+    ("--arm-noise", "arm_noise_m_s", "M_S",
+     "std. dev. of a random TCP velocity error, m/s (default 0)"),
+    ("--arm-speed-scale", "arm_speed_scale", "X",
+     "share of the commanded TCP velocity the arm realises (default 1)"),
+)
+"""``run``'s single-fault flags: flag, :class:`~cabletree.faults.SimFaults` field, metavar, help."""
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``run``, ``check``, ``show`` and ``list``."""
     from cabletree.backends.factory import BACKENDS
@@ -47,18 +62,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     faults.add_argument("--faults", metavar="FILE",
                         help="a faults file (YAML; see cabletree.faults): the flags below "
                              "override its fields")
-    faults.add_argument("--tactile-drop", type=float, metavar="P",
-                        help="probability that a tactile frame is lost (default 0)")
-    faults.add_argument("--tactile-latency", type=float, metavar="S",
-                        help="extra tactile latency, seconds (default 0)")
-    faults.add_argument("--tactile-noise", type=float, metavar="SIGMA",
-                        help="extra image noise, grey levels (default 0)")
-    faults.add_argument("--gripper-lag", type=float, metavar="S",
-                        help="delay before a gripper command reaches the servo (default 0)")
-    faults.add_argument("--arm-noise", type=float, metavar="M_S",
-                        help="std. dev. of a random TCP velocity error, m/s (default 0)")
-    faults.add_argument("--arm-speed-scale", type=float, metavar="X",
-                        help="share of the commanded TCP velocity the arm realises (default 1)")
+    for flag, field, metavar, text in FAULT_FLAGS:
+        faults.add_argument(flag, dest=field, type=float, metavar=metavar, help=text)
     faults.add_argument("--jack-clearance", type=float, default=1e-4, metavar="M",
                         help="radial clearance of the jack's bore (default 0.0001)")
     faults.add_argument("--jack-error", type=float, default=0.0, metavar="M",
@@ -240,21 +245,16 @@ def _sim_options(args: argparse.Namespace) -> dict[str, Any]:
     from cabletree.errors import ConfigError
     from cabletree.faults import FAULT_BOUNDS, SimFaults, load_faults
 
+    given = {field: (flag, getattr(args, field)) for flag, field, _, _ in FAULT_FLAGS}
     checks = [("--jack-clearance", args.jack_clearance, 0.0, 0.01),
               ("--jack-error", args.jack_error, 0.0, 0.05)]
-    flags = {"tactile_drop": ("--tactile-drop", args.tactile_drop),
-             "tactile_latency_s": ("--tactile-latency", args.tactile_latency),
-             "tactile_noise_sigma": ("--tactile-noise", args.tactile_noise),
-             "gripper_lag_s": ("--gripper-lag", args.gripper_lag),
-             "arm_noise_m_s": ("--arm-noise", args.arm_noise),
-             "arm_speed_scale": ("--arm-speed-scale", args.arm_speed_scale)}
-    checks += [(flag, value, *FAULT_BOUNDS[key]) for key, (flag, value) in flags.items()
+    checks += [(flag, value, *FAULT_BOUNDS[field]) for field, (flag, value) in given.items()
                if value is not None]
     for flag, value, lo, hi in checks:
         if not (lo <= value <= hi):
             raise ConfigError(f"{flag} must be in [{lo:g}, {hi:g}], got {value:g}")
     faults = load_faults(args.faults) if args.faults else SimFaults()
-    faults = faults.merged(**{key: value for key, (_, value) in flags.items()})
+    faults = faults.merged(**{field: value for field, (_, value) in given.items()})
     return {"faults": faults, "jack_clearance_m": args.jack_clearance,
             "jack_pose_error_m": args.jack_error}
 

@@ -251,7 +251,7 @@ class RegraspSkill:
         if est is not None and est.valid and abs(est.y) < 0.0075:
             self._moving_y = est.y
             self._recentre = abs(est.y) > self.config.recentre_above_m
-            if self._rounds > 1 and abs(est.y) > self._sensed_y_m - self.config.min_gain_m:
+            if abs(est.y) > self._sensed_y_m - self.config.min_gain_m:
                 # the last round dragged the cable along (or turned it) instead of centring
                 # it: another would make it worse, so grip it where it lies
                 self._recentre = False

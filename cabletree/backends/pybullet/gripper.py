@@ -270,9 +270,10 @@ class FixedGripperBody:
     """The gripper on the table; grips by a weld (module notes).
 
     Closing on the cable (the target below the cable's width, the cable within the jaws)
-    fixes the capsule under the pad centre to the world with a ``JOINT_FIXED`` constraint once
-    a closing finger meets it; the constraint's anchor then follows the fingers into the jaws'
-    plane at their speed. Opening (target at or above the cable's width) removes it.
+    fixes it to the world with a ``JOINT_FIXED`` constraint once a closing finger meets it
+    (where it lies in the jaws' plane nearest the pad centre, see :meth:`_under_pad`); the
+    constraint's anchor then follows the fingers into the jaws' plane at their speed. Opening
+    (target at or above the cable's width) removes it.
     The fingers move at the servo's speed and stop on the cable; the squeeze force follows
     the same law as the moving gripper's (``K (d - target) / 2``, clamped by the current).
 
@@ -365,15 +366,20 @@ class FixedGripperBody:
         self.width_now_m += min(max(goal - self.width_now_m, -step), step)
         self._show()
 
-    def _sweep(self) -> None:
-        """Move the weld's anchor toward the jaws' plane as far as the opening forces it."""
-        if self.constraint is None or self._weld_local is None:
-            return
+    def _anchor(self) -> np.ndarray:
+        """World position of the weld's anchor: where the cable was taken, pushed toward the
+        jaws' plane as far as the present opening forces it."""
+        assert self._weld_local is not None
         local = self._weld_local.copy()
         reach = max(self.width_now_m / 2.0 - self.rope.radius_m, 0.0)
         local[2] = min(max(local[2], -reach), reach)
-        goal = self.pose.position + self.rotation.apply(local)
-        p.changeConstraint(self.constraint, jointChildPivot=goal.tolist(),
+        return self.pose.position + self.rotation.apply(local)
+
+    def _sweep(self) -> None:
+        """Move the weld's anchor with the closing fingers."""
+        if self.constraint is None or self._weld_local is None:
+            return
+        p.changeConstraint(self.constraint, jointChildPivot=self._anchor().tolist(),
                            maxForce=self.WELD_MAX_FORCE_N, physicsClientId=self.client)
 
     def _show(self) -> None:
@@ -419,11 +425,8 @@ class FixedGripperBody:
         rope, c = self.rope, self.client
         nodes, _ = rope.link_frames()
         point = nodes[segment] + Rotation.from_quat(quat).apply([along_m, 0, 0])
-        local = self.rotation.inv().apply(point - self.pose.position)
-        self._weld_local = local.copy()
-        reach = max(self.width_now_m / 2.0 - rope.radius_m, 0.0)
-        local[2] = min(max(local[2], -reach), reach)  # the finger that met it pushes it in
-        goal = self.pose.position + self.rotation.apply(local)
+        self._weld_local = self.rotation.inv().apply(point - self.pose.position)
+        goal = self._anchor()  # the finger that met it pushes it in
         # createConstraint takes the pivot relative to the link's centre of mass, which is
         # half a segment along the capsule from its frame
         pivot = [along_m - rope.segment_m / 2.0, 0.0, 0.0]
