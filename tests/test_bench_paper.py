@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import types
 
 import cv2
+import pytest
 
+from cabletree.bench.experiments import aggregate
 from cabletree.bench.paper import SUITES, PaperSuite, run_suites, summarise
+from cabletree.bench.trials import PlugWatch
 from cabletree.cables import PAPER_CABLES
 
 TINY_TREE = """\
@@ -47,8 +51,10 @@ def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):
         assert t["status"] == "success" and t["suite"] == "tiny"
         for key in ("followed_fraction", "regrasps", "emergency_regrasps",
                     "distance_per_regrasp_m", "mean_speed_m_s", "plug_detected", "inserted",
-                    "sim_time_s", "wall_time_s", "seed", "cable", "controller"):
+                    "sim_time_s", "wall_time_s", "seed", "cable", "controller",
+                    "plug_detect_error_m", "false_plug_detection"):
             assert key in t
+        assert t["plug_detect_error_m"] is None and t["false_plug_detection"] is False
         assert t["trajectory"] and len(t["trajectory"][0]) == 3
     assert result["trials"][0]["seed"] != result["trials"][1]["seed"]
     (agg,) = result["aggregates"]
@@ -80,3 +86,44 @@ def test_a_faults_file_reaches_every_trial_of_a_suite(tmp_path):
     (trial,) = run_suites([suite], args)["trials"]
     assert trial["status"] == "success"
     assert trial["faults"] == {"gripper_lag_s": 0.02, "arm_speed_scale": 0.9}
+
+
+class _Plug:
+    def __init__(self) -> None:
+        self.detected = False
+
+
+class _Context:
+    """What PlugWatch reads: the plug skill (if created) and the backend's truth."""
+
+    def __init__(self, ahead_m: float | None):
+        self.plug = _Plug()
+        self.backend = types.SimpleNamespace(
+            truth=types.SimpleNamespace(housing_ahead_m=lambda: ahead_m))
+
+    def existing(self, name: str):
+        return self.plug if name == "plug" else None
+
+
+@pytest.mark.parametrize("ahead_m, false", [(0.002, False), (-0.004, False), (0.009, True),
+                                            (None, True)])
+def test_plug_watch_scores_the_first_detection(ahead_m, false):
+    watch = PlugWatch()
+    ctx = _Context(ahead_m)
+    watch(None, ctx, 0.0)
+    assert watch.to_json() == {"plug_detect_error_m": None, "false_plug_detection": False}
+    ctx.plug.detected = True
+    watch(None, ctx, 0.1)
+    ctx.backend.truth.housing_ahead_m = lambda: -1.0  # later readings do not count
+    watch(None, ctx, 0.2)
+    assert watch.to_json() == {"plug_detect_error_m": ahead_m, "false_plug_detection": false}
+
+
+def test_aggregate_counts_false_plug_detections_and_the_largest_error():
+    recs = [{"controller": "lqr", "cable": "headphone", "speed_m_s": 0.025, "status": "success",
+             "plug_detect_error_m": e, "false_plug_detection": f}
+            for e, f in ((0.001, False), (-0.003, False), (None, False), (0.008, True))]
+    (row,) = aggregate(recs)
+    assert row["false_plug_detection"] == pytest.approx(0.25)
+    assert row["plug_detect_error_max_abs_m"] == pytest.approx(0.008)
+    assert row["plug_detect_error_m"] == pytest.approx((0.001 - 0.003 + 0.008) / 3)

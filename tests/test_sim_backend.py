@@ -169,6 +169,11 @@ def test_headphone_cable_has_a_plug_with_housing_and_pin():
         assert np.any(np.isclose(radius, spec.housing_diameter_m / 2))
         assert arc[-1] == pytest.approx(s.cable.length_m + spec.housing_length_m
                                         + spec.length_m)
+        # the housing is still ahead of the moving pad, by less than the cable's length
+        ahead = s.truth.housing_ahead_m()
+        assert 0.3 < ahead < s.cable.length_m
+    with SimBackend("usb_nylon", seed=0, tactile=False, randomise=False) as s:
+        assert s.truth.housing_ahead_m() is None
 
 
 def test_sensors_are_built_lazily_and_render_frames(sim):

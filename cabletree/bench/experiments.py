@@ -286,7 +286,8 @@ class _Progress:
 # ----------------------------------------------------------------------------- aggregates
 
 METRICS = ("followed_fraction", "regrasps", "emergency_regrasps", "distance_per_regrasp_norm",
-           "velocity_norm", "inserted", "plug_detected", "sim_time_s", "wall_time_s")
+           "velocity_norm", "inserted", "plug_detected", "false_plug_detection",
+           "plug_detect_error_m", "sim_time_s", "wall_time_s")
 
 
 def _normalised(rec: Mapping[str, Any]) -> dict[str, float]:
@@ -332,6 +333,9 @@ def aggregate(records: Iterable[Mapping[str, Any]],
                 row[f"{m}_std"] = float(np.std(vals))
         if any("inserted" in n for n in norm):
             row["success_rate"] = row.get("inserted", 0.0)
+        errs = [abs(n["plug_detect_error_m"]) for n in norm if "plug_detect_error_m" in n]
+        if errs:
+            row["plug_detect_error_max_abs_m"] = float(max(errs))
         out.append(row)
     return out
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["TREES", "run_trial"]
+__all__ = ["FALSE_PLUG_M", "TREES", "PlugWatch", "run_trial"]
 
 TREES = Path(__file__).resolve().parent.parent.parent / "trees"
 """The shipped task trees (next to the package in a source checkout)."""
@@ -40,8 +40,9 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
         seed: the trial's seed.
 
     Returns:
-        The ``run --json`` fields, ``trajectory`` (``[[t, x, y], ...]``) and ``faults`` (the
-        injected faults that differ from none).
+        The ``run --json`` fields, ``trajectory`` (``[[t, x, y], ...]``), ``faults`` (the
+        injected faults that differ from none) and the plug detector's score against the
+        truth (:class:`PlugWatch`): ``plug_detect_error_m`` and ``false_plug_detection``.
     """
     from cabletree.backends.pybullet import SimBackend
     from cabletree.cables import load_cable
@@ -64,15 +65,53 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
                          jack_pose_error_m=float(condition.get("jack_pose_error_m", 0.0)),
                          tactile_options=condition.get("tactile") or None,
                          faults=faults)
+    watch = PlugWatch()
     with backend:
         context.backend = backend
         result = run_tree(root, context, max_time_s=float(condition.get("max_time_s", 150.0)),
-                          log=log, tree_name=trees.main or "")
+                          log=log, tree_name=trees.main or "", observers=[watch])
     out = result.to_json()
+    out.update(watch.to_json())
     out["trajectory"] = log.trajectory
     out["speed_m_s"] = config.speed_m_s
     out["faults"] = faults.to_json()
     return out
+
+
+FALSE_PLUG_M = 0.005
+"""A plug detection with the housing's start still further ahead of the pad centre than this
+is false (issue #5's bound)."""
+
+
+class PlugWatch:
+    """A run observer scoring the plug detector against the sim's truth (benchmarks only).
+
+    When the plug skill first reports the plug (:attr:`PlugSkill.detected`), it reads how far
+    the housing's start lies ahead of the moving pad centre along the plug's axis: the
+    detection's error (positive: early, negative: late). A detection on a cable without a
+    plug, or with the housing more than :data:`FALSE_PLUG_M` ahead, is false.
+    """
+
+    def __init__(self) -> None:
+        self.detected = False
+        self.error_m: float | None = None
+        self.false = False
+
+    def __call__(self, tree: Any, context: Any, t: float) -> None:
+        if self.detected:
+            return
+        plug = context.existing("plug")
+        if plug is None or not plug.detected:
+            return
+        self.detected = True
+        truth = getattr(context.backend, "truth", None)
+        ahead = truth.housing_ahead_m() if truth is not None else None
+        self.error_m = ahead
+        self.false = ahead is None or ahead > FALSE_PLUG_M
+
+    def to_json(self) -> dict[str, Any]:
+        """``plug_detect_error_m`` (None if never detected) and ``false_plug_detection``."""
+        return {"plug_detect_error_m": self.error_m, "false_plug_detection": self.false}
 
 
 class _TrajectoryLog:

@@ -44,8 +44,8 @@ if TYPE_CHECKING:
     from cabletree.skills.context import RobotContext
     from cabletree.skills.tactile import TactileReader
 
-__all__ = ["AlignSkill", "InsertSkill", "PlugSkill", "pin_direction", "search_pattern",
-           "tip_position", "tip_target"]
+__all__ = ["SEAT_FEEL_M", "SEAT_TOLERANCE_M", "AlignSkill", "InsertSkill", "PlugSkill",
+           "pin_direction", "search_pattern", "tip_position", "tip_target"]
 
 HOVER_M = 0.004
 """Height of the pin's tip above the bore's top when aligned."""
@@ -59,6 +59,14 @@ SLOW_M_S = 0.001
 SEAT_TOLERANCE_M = 0.002
 """A push stopped by the gel's shear this close to the full depth counts as seated (the
 housing resting on the jack's top stops it there)."""
+
+SEAT_FEEL_M = 0.0005
+"""The light seat test (:attr:`InsertSkill.SEAT_FORCE_N`) applies from this far short of the
+planned depth on; nearer the jack's top only the full jam load or a stall stops the push. The
+plug detector fires after the housing's start has passed the pad centre, so the true seat lies
+at or past the planned depth (20 bench trials: -0.1 to +2.0 mm); with the test from
+:data:`SEAT_TOLERANCE_M` short, the pin rubbing in the bore's last millimetres changed the
+load by 1 N 2.6 mm short of the seat and was taken for it in 3 of those 20 trials."""
 
 
 def _plug(context: RobotContext) -> PlugSpec:
@@ -379,7 +387,7 @@ class InsertSkill:
     OVERTRAVEL_M = 0.004
     """How far past the planned depth the push may go while waiting to feel the seat."""
     SEAT_FORCE_N = 1.0
-    """Near the full depth (within :data:`SEAT_TOLERANCE_M`), a change of the load on the gel
+    """Near the full depth (within :data:`SEAT_FEEL_M`), a change of the load on the gel
     this large, from its level on entering that zone (up or down: the housing meeting the jack
     may relieve the plug's weight on the gel), counts as the seat."""
     SEARCH_STEP_M = 4e-4
@@ -558,6 +566,7 @@ class InsertSkill:
             return self._step_search()
         descended = self._descended()
         near_seat = descended >= self._depth - SEAT_TOLERANCE_M
+        feel_seat = descended >= self._depth - SEAT_FEEL_M
         est = self.reader.poll()
         if est is not None and est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M:
             self._thetas.append(est.theta)
@@ -570,7 +579,7 @@ class InsertSkill:
         if est is not None and est.valid:
             if self._d0 is None:
                 self._d0 = est.friction_d
-            elif near_seat and self._d_zone is None:
+            elif feel_seat and self._d_zone is None:
                 # entering the seat zone: the pin rubbing in the bore has loaded the gel
                 # steadily; from here on only a change of that load counts
                 self._d_zone = float(np.median(self._recent_d)) if self._recent_d else \

@@ -261,6 +261,17 @@ class GroundTruth:
         seated = depth >= seat and radial <= jack.options.clearance_m + 3e-4
         return PlugState(tip, axis, depth, radial, tilt, bool(seated))
 
+    def housing_ahead_m(self) -> float | None:
+        """How far the plug's housing starts ahead of the moving pad centre, along the plug's
+        axis (positive: not reached yet; negative: already past); None without a plug."""
+        frame = self.scene.rope.plug_frame()
+        if frame is None:
+            return None
+        start, quat = frame
+        axis = Rotation.from_quat(quat).apply([1.0, 0, 0])
+        centre = self.scene.moving_body.tcp_state()[0]
+        return float(np.dot(np.asarray(start) - centre, axis))
+
     def insertion_depth_m(self) -> float:
         """Pin tip depth below the jack's top face (0 without a plug)."""
         st = self.plug_state()

@@ -1,0 +1,104 @@
+"""InsertSkill's seat test on the kinematic robot, fed scripted tactile estimates.
+
+The load on the gel (the markers' mean displacement D) is scripted against how far the TCP
+has descended, so each test is one push profile: the pin rubbing in the bore short of the
+seat, the housing meeting the jack's top, a jam on the jack's face.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import pytest
+
+from cabletree.backends.base import Rate
+from cabletree.cables import load_cable
+from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
+from cabletree.skills.plug import HOVER_M, SEAT_FEEL_M, SEAT_TOLERANCE_M, InsertSkill
+from cabletree.testing import KinematicBackend
+from cabletree.types import CableEstimate, Pose
+
+
+class ScriptedReader:
+    """Stands in for the moving sensor's reader: D as a function of the descent."""
+
+    def __init__(self, backend: KinematicBackend, load: Callable[[float], float]):
+        self.backend = backend
+        self.z0 = backend.arm.tcp_pose().z
+        self.load = load
+        self.latest = CableEstimate()
+
+    def poll(self) -> CableEstimate:
+        d = self.load(self.z0 - self.backend.arm.tcp_pose().z)
+        self.latest = CableEstimate(y=0.0, theta=0.0, quality=1.0, friction_d=d, valid=True,
+                                    width=0.004, contact_area=2e-5)
+        return self.latest
+
+
+def push(load: Callable[[float], float], depth_m: float = 0.015) -> tuple[SkillStatus, str,
+                                                                         float]:
+    """Run one push with the scripted load; (status, message, descended at the end)."""
+    spec = load_cable("headphone")
+    with KinematicBackend(spec) as backend:
+        ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
+        # the context's skill cache: the insert skill then takes this as its sensor reader
+        ctx._skills["tactile.moving"] = ScriptedReader(backend, load)
+        skill = InsertSkill(ctx)
+        rate = Rate(backend.clock, ctx.config.control_rate_hz)
+        skill.start(Pose(0.5, 0.0, 0.1), depth_m=depth_m, speed_m_s=0.005, search=False,
+                    centring=False)
+        status = SkillStatus.RUNNING
+        for _ in range(20000):
+            status = skill.step()
+            if status != SkillStatus.RUNNING:
+                break
+            rate.sleep()
+        return status, skill.message, skill._descended()
+
+
+DEPTH = 0.015
+PLANNED = DEPTH + HOVER_M
+
+
+def test_rubbing_short_of_the_seat_is_not_the_seat():
+    """A 1.5 N rise of the load 1 mm short of the planned depth (the pin rubbing in the bore)
+    is pushed through; the housing's stop 1 mm past it is the seat."""
+    def load(d: float) -> float:
+        rub = 1.5e-4 if d > PLANNED - 0.001 else 0.0
+        seat = 0.5 * max(0.0, d - (PLANNED + 0.001))  # the stop: 0.5 mm of D per mm
+        return 2e-4 + rub + seat
+
+    status, message, descended = push(load, DEPTH)
+    assert status == SkillStatus.SUCCESS, message
+    assert message.startswith("seated"), message
+    assert descended >= PLANNED + 0.0009, descended
+
+
+def test_a_hard_stop_near_the_planned_depth_is_the_seat():
+    """The housing met 1.5 mm short of the planned depth (the tip estimate too long): only the
+    full load counts there, and it does."""
+    stop = PLANNED - 0.0015
+    assert stop > PLANNED - SEAT_TOLERANCE_M and stop < PLANNED - SEAT_FEEL_M
+
+    def load(d: float) -> float:
+        return 2e-4 + 0.5 * max(0.0, d - stop)
+
+    status, message, descended = push(load, DEPTH)
+    assert status == SkillStatus.SUCCESS, message
+    assert message.startswith("seated"), message
+    # the jam load (5 N, 0.5 mm of D) builds over 1 mm of this profile's push
+    assert stop + 0.0005 <= descended < stop + 0.0012
+
+
+@pytest.mark.parametrize("stop_short_m", [0.004, 0.008])
+def test_a_stop_well_short_of_the_depth_is_a_jam(stop_short_m):
+    """Stopped far from the seat: the pin is on the jack's face, not in the bore."""
+    stop = PLANNED - stop_short_m
+
+    def load(d: float) -> float:
+        return 2e-4 + 0.5 * max(0.0, d - stop)
+
+    status, message, descended = push(load, DEPTH)
+    assert status == SkillStatus.FAILURE
+    assert message.startswith("jammed"), message
+    assert descended < PLANNED - SEAT_TOLERANCE_M
