@@ -104,12 +104,7 @@ def test_regrasp_hands_the_cable_to_the_fixed_gripper_and_grips_again():
         assert backend.fixed_gripper.width() < 2 * ctx.config.cable.diameter_m
         # nothing slid through the moving gripper while it carried the cable back
         assert backend.truth.followed_length_m() == pytest.approx(slid_before, abs=5e-3)
-        # asking again without progress: one emergency regrasp more is allowed
-        # (config.emergency_repeats), the next is refused instead of looping
-        assert regrasp.config.emergency_repeats == 1
-        regrasp.start("emergency")
-        assert regrasp.step() == SkillStatus.RUNNING, regrasp.message
-        regrasp.stop()
+        # asking again without progress is refused instead of looping
         regrasp.start("emergency")
         assert regrasp.step() == SkillStatus.FAILURE and "refused" in regrasp.message
         assert not regrasp.stuck  # an emergency refusal leaves the follow to go on

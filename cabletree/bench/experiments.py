@@ -368,7 +368,8 @@ def write_report(out_dir: str | Path, title: str, aggregates: Sequence[Mapping[s
              f"{platform.machine()}, {_versions()}", ""]
     lines += list(notes) + ([""] if notes else [])
     shown = [m for m in ("followed_fraction", "distance_per_regrasp_norm", "velocity_norm",
-                         "regrasps", "emergency_regrasps", "inserted")
+                         "regrasps", "emergency_regrasps", "inserted", "false_plug_detection",
+                         "plug_detect_error_m")
              if any(m in r for r in aggregates)]
     # condition keys beyond the usual three (a fault case, a jack clearance, the suite of a
     # multi-suite report) get a column each, so that every row says what it measured

@@ -146,7 +146,8 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
 def summarise(result: dict[str, Any]) -> str:
     """Aggregates as a text table."""
     lines = [f"{'suite':<12} {'controller':<18} {'cable':<17} {'speed':>6} {'n':>3} "
-             f"{'followed':>9} {'dist/rg':>8} {'vel':>6} {'rg':>5} {'erg':>5} {'ins':>5}"]
+             f"{'followed':>9} {'dist/rg':>8} {'vel':>6} {'rg':>5} {'erg':>5} {'ins':>5} "
+             f"{'fplug':>5} {'plug_err_mm':>11}"]
 
     def f(row: dict[str, Any], key: str) -> str:
         v = row.get(key)
@@ -158,8 +159,17 @@ def summarise(result: dict[str, Any]) -> str:
                      f"{r['trials']:>3} {f(r, 'followed_fraction'):>9} "
                      f"{f(r, 'distance_per_regrasp_norm'):>8} {f(r, 'velocity_norm'):>6} "
                      f"{f(r, 'regrasps'):>5} {f(r, 'emergency_regrasps'):>5} "
-                     f"{f(r, 'inserted'):>5}")
+                     f"{f(r, 'inserted'):>5} {f(r, 'false_plug_detection'):>5} "
+                     f"{_mm(r):>11}")
     return "\n".join(lines)
+
+
+def _mm(row: dict[str, Any]) -> str:
+    """The plug detector's mean error and largest |error| in mm, or '-'."""
+    if row.get("plug_detect_error_m") is None:
+        return "-"
+    return (f"{row['plug_detect_error_m'] * 1e3:+.1f}/"
+            f"{row.get('plug_detect_error_max_abs_m', float('nan')) * 1e3:.1f}")
 
 
 FAULT_GRID: tuple[tuple[str, dict[str, float]], ...] = (

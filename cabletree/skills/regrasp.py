@@ -18,8 +18,7 @@ is about to fall (``kind="emergency"``). One step per control cycle through thes
    starts a new grasp.
 
 A regrasp asked for before the cable has slid ``min_progress_m`` since the previous one fails
-at once (after ``emergency_repeats`` such emergency regrasps in a row): regrasping in place
-again and again would never end. A regular regrasp also fails at
+at once: regrasping in place again and again would never end. A regular regrasp also fails at
 once, leaving the follow skill sliding on, when the cable's end passes the fingers within the
 arm's reach (:meth:`FollowSkill.end_within_reach`): carried back, the short tail slipped out.
 Each phase has a time limit; any failure (a gripper that closes on nothing, a move that does
@@ -64,9 +63,6 @@ class RegraspConfig:
             after the hand-over); sliding does not centre it: the pad drags the cable along.
         max_recentre_rounds: sense/release/re-centre/grip rounds at most (the opened fingers
             still drag the cable, which rests on the lower pad, part of the way).
-        emergency_repeats: emergency regrasps allowed in a row without ``min_progress_m`` of
-            sliding between them, before the next is refused (the first may leave the cable
-            near the pad's edge or turned: measured in every loss of ``bench faults``).
         min_gain_m: a further round only if the last one brought the cable at least this
             much nearer the pad centre (near the cable's end the opened fingers dragged the
             short, light remainder along and turned it: each round left it further off, and
@@ -85,7 +81,6 @@ class RegraspConfig:
     recentre_above_m = 0.0015
     max_recentre_rounds = 3
     min_gain_m = 0.0003
-    emergency_repeats = 1
 
 
 class RegraspSkill:
@@ -120,7 +115,6 @@ class RegraspSkill:
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
-        self._repeats = 0
         self.stuck = False
         """A regular regrasp was refused for want of progress: following cannot go on (the
         arm is at its bound and the cable cannot be fed on)."""
@@ -138,11 +132,8 @@ class RegraspSkill:
         if self._end_near:
             return  # keep following: the cable ends within the arm's reach
         slid = self.context.stats.follow_distance_m
-        no_progress = (self._last_slid is not None
-                       and slid - self._last_slid < self.config.min_progress_m)
-        self._repeats = self._repeats + 1 if no_progress else 0
-        allowed = self.config.emergency_repeats if kind == "emergency" else 0
-        self._stalled = self._repeats > allowed
+        self._stalled = (self._last_slid is not None
+                         and slid - self._last_slid < self.config.min_progress_m)
         self._last_slid = slid
         self.stuck = self.stuck and self._stalled
         self._start_s = self.backend.clock.now()
