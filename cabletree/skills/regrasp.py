@@ -12,9 +12,11 @@ is about to fall (``kind="emergency"``). One step per control cycle through thes
    lies in the moving pad (carrying the cable never re-centres it: friction drags it along);
 6. ``release``: only if the cable lies off the moving pad's centre: the moving gripper
    opens a little (the fixed gripper, a few centimetres behind, keeps the cable in place);
-7. ``re-centre``: and moves across by the measured offset so the cable runs through its pad
+7. ``resettle``: the released cable springs toward its natural place; the moving sensor
+   (the cable still rests on its pad) reads where it settles;
+8. ``re-centre``: the gripper moves across by that offset so the cable runs through its pad
    centre;
-8. ``grip``: the moving gripper closes with the following grasp force; the follow skill
+9. ``grip``: the moving gripper closes with the following grasp force; the follow skill
    starts a new grasp.
 
 A regrasp asked for before the cable has slid ``min_progress_m`` since the previous one fails
@@ -31,6 +33,8 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from cabletree.skills.context import SkillStatus, register_skill
 from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER
 from cabletree.types import Pose
@@ -39,6 +43,10 @@ if TYPE_CHECKING:
     from cabletree.skills.context import RobotContext
 
 __all__ = ["RegraspConfig", "RegraspSkill"]
+
+
+_RECENTRE_PHASES = ("release", "resettle", "re-centre")
+"""Phases run only when the cable lies off the moving pad's centre."""
 
 
 class RegraspConfig:
@@ -63,6 +71,10 @@ class RegraspConfig:
             after the hand-over); sliding does not centre it: the pad drags the cable along.
         max_recentre_rounds: sense/release/re-centre/grip rounds at most (the opened fingers
             still drag the cable, which rests on the lower pad, part of the way).
+        resettle_s: after the release, how long the moving sensor watches where the cable
+            settles before the move across (traced in lost runs of ``bench faults``: a
+            released cable sprang from 3.5 to 6.9 mm off centre, and the move by the reading
+            taken before the release left it there).
         min_gain_m: a further round only if the last one brought the cable at least this
             much nearer the pad centre (near the cable's end the opened fingers dragged the
             short, light remainder along and turned it: each round left it further off, and
@@ -81,6 +93,7 @@ class RegraspConfig:
     recentre_above_m = 0.0015
     max_recentre_rounds = 3
     min_gain_m = 0.0003
+    resettle_s = 0.15
 
 
 class RegraspSkill:
@@ -112,6 +125,7 @@ class RegraspSkill:
         self._recentre = False
         self._rounds = 1
         self._sensed_y_m = math.inf
+        self._settled_y: list[float] = []
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
@@ -159,6 +173,7 @@ class RegraspSkill:
                                                        settle_s=cfg.settle_s,
                                                        min_release_m=cfg.release_width_m / 2),
              self.moving.step),
+            ("resettle", self._start_resettle, self._resettle),
             ("re-centre", self._start_recentre, self.motion.step),
             ("grip", lambda: self.moving.start_grasp(cfg.grip_current_ma,
                                                      min_object_width_m=diameter / 4,
@@ -230,8 +245,8 @@ class RegraspSkill:
 
     def _advance(self) -> None:
         self._index += 1
-        if self._phases[self._index][0] in ("release", "re-centre") and not self._recentre:
-            self._index += 2
+        while self._phases[self._index][0] in _RECENTRE_PHASES and not self._recentre:
+            self._index += 1
         name, starter, _ = self._phases[self._index]
         self._phase_start = self.backend.clock.now()
         self.message = f"{self.kind} regrasp: {name}"
@@ -260,6 +275,22 @@ class RegraspSkill:
         if self.backend.clock.now() - self._phase_start > self.config.calm_s + 0.5:
             return SkillStatus.SUCCESS  # no imprint: keep the grip as it is
         return SkillStatus.RUNNING
+
+    def _start_resettle(self) -> None:
+        self._settled_y = []
+        self.follow.reader.poll()
+
+    def _resettle(self) -> SkillStatus:
+        """Released, the cable springs toward its natural place (it rests on the lower pad,
+        whose sensor still sees it): re-read where it lies before moving across."""
+        est = self.follow.reader.poll()
+        if est is not None and est.valid and abs(est.y) < 0.0075:
+            self._settled_y.append(est.y)
+        if self.backend.clock.now() - self._phase_start < self.config.resettle_s:
+            return SkillStatus.RUNNING
+        if self._settled_y:
+            self._moving_y = float(np.median(self._settled_y[-3:]))
+        return SkillStatus.SUCCESS
 
     def _start_recentre(self) -> None:
         # With the fixed gripper pinching the cable a few centimetres behind, the opened
