@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
-import pytest
 
 from cabletree.perception.plug import PlugDetector, PlugParams, imprint_radius
 from cabletree.types import CableEstimate
@@ -67,23 +65,6 @@ def test_housing_is_felt_after_the_confirm_frames():
     assert det.update(_estimate(1.1e-3, 1.0, rng))  # latched until reset
     det.reset()
     assert not det.detected and det.baseline_m is None
-
-
-def test_the_housing_arrived_half_a_frame_before_the_confirming_run():
-    """The detection comes ``confirm_frames`` frames after the housing's arrival; the
-    detector says when it most likely arrived (between the run's first frame and the one
-    before), so the plug skill can subtract what the gripper slid meanwhile."""
-    rng = np.random.default_rng(4)
-    det = PlugDetector(PlugParams(confirm_frames=2))
-    period = 1.0 / 30.0
-    for i in range(30):
-        det.update(dataclasses.replace(_estimate(1.1e-3, 1.0, rng), stamp_s=i * period))
-    assert det.arrived_s is None
-    det.update(dataclasses.replace(_estimate(3.0e-3, 1.0, rng), stamp_s=30 * period))
-    assert det.update(dataclasses.replace(_estimate(3.0e-3, 1.0, rng), stamp_s=31 * period))
-    assert det.arrived_s == pytest.approx(29.5 * period)
-    det.reset()
-    assert det.arrived_s is None
 
 
 def test_a_single_wide_frame_is_not_a_plug():

@@ -82,13 +82,6 @@ class PlugDetector:
         self.baseline_width_m: float | None = None
         self._run = 0
         self.detected = False
-        self._last_stamp_s: float | None = None
-        self._run_start_s = 0.0
-        self.arrived_s: float | None = None
-        """At a detection: when the housing most likely reached the pad centre (frame
-        time): half a frame period before the first frame of the confirming run (it arrived
-        between that frame and the one before). The detection itself comes
-        ``confirm_frames`` frames later, while the gripper slides on."""
 
     def threshold_m(self) -> float:
         """Imprint radius above which a frame counts (inf before the baseline is known)."""
@@ -125,16 +118,10 @@ class PlugDetector:
                 self.baseline_m, self.baseline_width_m = (
                     float(v) for v in np.median(np.asarray(self._first), axis=0))
             return False
-        previous, self._last_stamp_s = self._last_stamp_s, float(estimate.stamp_s)
         if r > self.threshold_m() and w > self.width_threshold_m():
             self._run += 1
-            if self._run == 1:
-                start = float(estimate.stamp_s)
-                period = start - previous if previous is not None else 0.0
-                self._run_start_s = start - max(period, 0.0) / 2.0
             if self._run >= self.params.confirm_frames:
                 self.detected = True
-                self.arrived_s = self._run_start_s
         else:
             self._run = 0
             f = self.params.follow

@@ -181,7 +181,7 @@ class PlugSkill:
         slid = self.context.stats.follow_distance_m
         if self._detected_at_m is None and self.reader.plug.detected:
             if self._opening_confirms():
-                self._detected_at_m = slid - self._slid_since_arrival()
+                self._detected_at_m = slid
             else:
                 self.false_detections += 1
                 self.reader.plug.reset()
@@ -191,21 +191,6 @@ class PlugSkill:
             return self._felt
         est = self.reader.latest
         return bool(min_width_m is not None and est.valid and est.width >= min_width_m)
-
-    def _slid_since_arrival(self) -> float:
-        """How far the gripper slid since the housing most likely reached the pad centre.
-
-        The detector confirms the plug over a few frames (:attr:`PlugDetector.arrived_s`);
-        meanwhile the gripper slides on, at the TCP's speed along +x (1.25 mm at 25 mm/s and
-        30 Hz with two confirming frames). Without this the pin's tip was placed that much too
-        high: the seat came 1.2 mm (mean of 19 bench trials) past the planned depth.
-        """
-        arrived = self.reader.plug.arrived_s
-        backend = self.context.backend
-        if arrived is None or backend is None:
-            return 0.0
-        vx = float(backend.arm.tcp_velocity()[0])
-        return max(vx, 0.0) * max(backend.clock.now() - arrived, 0.0)
 
     @property
     def detected(self) -> bool:
