@@ -370,7 +370,6 @@ def _sim_follows(args: argparse.Namespace) -> dict:
     base = PRESETS["headphone"]
     assert base.plug is not None
     spec = replace(base, name="headphone_short", length_m=args.sim_follow_length_m)
-    plug_len = base.plug.housing_length_m + base.plug.length_m
     errors: list[float] = []
     false = missed = not_reached = 0
     for i in range(args.sim_follows):
@@ -388,9 +387,7 @@ def _sim_follows(args: argparse.Namespace) -> dict:
             t0 = sim.clock.now()
             while sim.clock.now() - t0 < 2.0 * spec.length_m / ctx.config.speed_m_s:
                 status = follow.step()
-                state = sim.truth.plug_state()
-                start = state.tip_m - state.axis * plug_len
-                ahead = float(np.dot(start - sim.arm.tcp_pose().position, state.axis))
+                ahead = sim.truth.housing_ahead_m()
                 if follow.reader.plug.detected:
                     errors.append(ahead)
                     outcome = "false" if ahead > 5e-3 else "felt"

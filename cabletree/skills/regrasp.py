@@ -30,13 +30,14 @@ not arrive) ends the regrasp with FAILURE and a message saying which phase.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cabletree.skills.context import SkillStatus, register_skill
-from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER
+from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER, MAX_PLAUSIBLE_Y_M
 from cabletree.types import Pose
 
 if TYPE_CHECKING:
@@ -125,7 +126,7 @@ class RegraspSkill:
         self._recentre = False
         self._rounds = 1
         self._sensed_y_m = math.inf
-        self._settled_y: list[float] = []
+        self._settled_y: deque[float] = deque(maxlen=3)
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
@@ -263,7 +264,7 @@ class RegraspSkill:
         if self.backend.clock.now() - self._phase_start < self.config.calm_s:
             return SkillStatus.RUNNING  # let the dangling part's swing die down first
         est = self.follow.reader.poll()
-        if est is not None and est.valid and abs(est.y) < 0.0075:
+        if est is not None and est.valid and abs(est.y) < MAX_PLAUSIBLE_Y_M:
             self._moving_y = est.y
             self._recentre = abs(est.y) > self.config.recentre_above_m
             if abs(est.y) > self._sensed_y_m - self.config.min_gain_m:
@@ -277,19 +278,19 @@ class RegraspSkill:
         return SkillStatus.RUNNING
 
     def _start_resettle(self) -> None:
-        self._settled_y = []
+        self._settled_y.clear()
         self.follow.reader.poll()
 
     def _resettle(self) -> SkillStatus:
         """Released, the cable springs toward its natural place (it rests on the lower pad,
         whose sensor still sees it): re-read where it lies before moving across."""
         est = self.follow.reader.poll()
-        if est is not None and est.valid and abs(est.y) < 0.0075:
+        if est is not None and est.valid and abs(est.y) < MAX_PLAUSIBLE_Y_M:
             self._settled_y.append(est.y)
         if self.backend.clock.now() - self._phase_start < self.config.resettle_s:
             return SkillStatus.RUNNING
         if self._settled_y:
-            self._moving_y = float(np.median(self._settled_y[-3:]))
+            self._moving_y = float(np.median(self._settled_y))
         return SkillStatus.SUCCESS
 
     def _start_recentre(self) -> None:
