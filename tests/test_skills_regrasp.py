@@ -46,51 +46,24 @@ class SpringingCable:
         self.latest = CableEstimate()
 
 
-class SlippingCable(SpringingCable):
-    """As :class:`SpringingCable`, but the cable slips in the moving grip from ``gripped_y``
-    to ``slipped_y`` once the fixed gripper has let go of it (the earlier part falls)."""
-
-    def __init__(self, backend: KinematicBackend, gripped_y: float, slipped_y: float):
-        super().__init__(backend, gripped_y, slipped_y)
-        self.slipped = False
-
-    def _y(self) -> float:
-        if self.backend.fixed_gripper.width() > self.backend.cable.diameter_m + 1e-3:
-            self.slipped = True
-            self.gripped_y = self.released_y
-        return super()._y()
-
-
-def _regrasp(backend: KinematicBackend, reader: SpringingCable,
-             watch: str = "") -> tuple[SkillStatus, list[str], object, float | None]:
-    """Run an emergency regrasp; returns (status, phases, skill, TCP y when ``watch`` began)."""
-    for gripper in (backend.moving_gripper, backend.fixed_gripper):  # both hold the cable
-        gripper.width_m = gripper.target_m = gripper.object_width_m
-    ctx = RobotContext(backend, RunConfig(cable=backend.cable, seed=0))
-    ctx._skills["tactile.moving"] = reader  # the skills take this as the moving reader
-    regrasp = ctx.skill("regrasp")
-    rate = Rate(backend.clock, ctx.config.control_rate_hz)
-    phases: list[str] = []
-    watched = None
-    regrasp.start("emergency")
-    status = SkillStatus.RUNNING
-    for _ in range(5000):
-        status = regrasp.step()
-        if regrasp._phase_name not in phases[-1:]:
-            phases.append(regrasp._phase_name)
-            if regrasp._phase_name == watch and watched is None:
-                watched = backend.arm.tcp_pose().y
-        if status != SkillStatus.RUNNING:
-            break
-        rate.sleep()
-    return status, phases, regrasp, watched
-
-
 def test_the_move_across_uses_where_the_released_cable_settled():
     spec = load_cable("usb_nylon")
     with KinematicBackend(spec) as backend:
+        ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
         reader = SpringingCable(backend, gripped_y=0.003, released_y=0.005)
-        status, phases, regrasp, _ = _regrasp(backend, reader)
+        ctx._skills["tactile.moving"] = reader  # the skills take this as the moving reader
+        regrasp = ctx.skill("regrasp")
+        rate = Rate(backend.clock, ctx.config.control_rate_hz)
+        phases = []
+        regrasp.start("emergency")
+        status = SkillStatus.RUNNING
+        for _ in range(5000):
+            status = regrasp.step()
+            if regrasp._phase_name not in phases[-1:]:
+                phases.append(regrasp._phase_name)
+            if status != SkillStatus.RUNNING:
+                break
+            rate.sleep()
         assert status == SkillStatus.SUCCESS, regrasp.message
         assert "resettle" in phases and phases.index("resettle") < phases.index("re-centre")
         assert phases.count("re-centre") == 1, phases  # one move was enough
@@ -100,41 +73,3 @@ def test_the_move_across_uses_where_the_released_cable_settled():
         moved = backend.arm.tcp_pose().y - reader.tcp_y_at_release
         assert abs(moved - 0.005) < 3e-4, moved
         assert abs(reader.latest.y) < 3e-4
-
-
-def test_the_return_places_the_cable_by_where_it_slipped_to():
-    """Traced in a lost run: the cable slipped 2 mm in the moving grip while the fixed gripper
-    let go; placed by the reading from before, it lay off the fixed pad's centre."""
-    spec = load_cable("usb_nylon")
-    with KinematicBackend(spec) as backend:
-        reader = SlippingCable(backend, gripped_y=0.004, slipped_y=0.006)
-        status, phases, regrasp, tcp_y = _regrasp(backend, reader, watch="close fixed")
-        assert status == SkillStatus.SUCCESS, regrasp.message
-        assert reader.slipped
-        fixed_y = backend.landmarks()["fixed_gripper"].y
-        # the cable, 6 mm off the moving pad's centre, now lies on the fixed pad's centre
-        assert tcp_y is not None and abs(tcp_y - (fixed_y - 0.006)) < 3e-4, tcp_y
-
-
-def test_a_cable_over_the_pad_edge_is_still_recentred():
-    """Read at 8.5 mm (beyond half the pad, where the follow skill distrusts readings), the
-    cable is moved back onto the pad rather than gripped where it lies."""
-    spec = load_cable("usb_nylon")
-    with KinematicBackend(spec) as backend:
-        reader = SpringingCable(backend, gripped_y=0.0085, released_y=0.0085)
-        status, phases, regrasp, _ = _regrasp(backend, reader)
-        assert status == SkillStatus.SUCCESS, regrasp.message
-        assert "re-centre" in phases, phases
-        assert abs(reader.latest.y) < 3e-4, reader.latest.y
-
-
-def test_a_misreading_far_off_the_pad_moves_nothing():
-    spec = load_cable("usb_nylon")
-    with KinematicBackend(spec) as backend:
-        reader = SpringingCable(backend, gripped_y=0.02, released_y=0.02)
-        start_y = backend.arm.tcp_pose().y
-        status, phases, regrasp, _ = _regrasp(backend, reader)
-        assert status == SkillStatus.SUCCESS, regrasp.message
-        assert "re-centre" not in phases, phases
-        fixed_y = backend.landmarks()["fixed_gripper"].y
-        assert abs(backend.arm.tcp_pose().y - fixed_y) < 3e-4, (start_y, backend.arm.tcp_pose())

@@ -80,11 +80,6 @@ class RegraspConfig:
             much nearer the pad centre (near the cable's end the opened fingers dragged the
             short, light remainder along and turned it: each round left it further off, and
             after three it lay at 60 deg, 15 mm off, and was lost at the next grasp).
-        max_sensed_y_m: the regrasp trusts moving-sensor offsets up to this (the follow
-            skill's :data:`MAX_PLAUSIBLE_Y_M`, half the pad, plus 2.5 mm): a cable partly
-            over the pad's edge still leaves an imprint whose offset is read short (traced:
-            7.9 mm for a true 8.9 mm), and moving by it brings the cable back onto the pad,
-            where gripping it as it lay lost it. Readings further off are misreadings.
     """
 
     hold_current_ma = 600.0
@@ -100,7 +95,6 @@ class RegraspConfig:
     max_recentre_rounds = 3
     min_gain_m = 0.0003
     resettle_s = 0.15
-    max_sensed_y_m = MAX_PLAUSIBLE_Y_M + 0.0025
 
 
 class RegraspSkill:
@@ -133,7 +127,6 @@ class RegraspSkill:
         self._rounds = 1
         self._sensed_y_m = math.inf
         self._settled_y: deque[float] = deque(maxlen=3)
-        self._held_y: deque[float] = deque(maxlen=3)
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
@@ -162,16 +155,16 @@ class RegraspSkill:
         self.follow.stop()
         cfg = self.config
         diameter = self.context.config.cable.diameter_m if self.context.config.cable else 0.004
-        self._held_y.clear()
-        latest = self.follow.reader.latest
-        if latest.valid and abs(latest.y) < cfg.max_sensed_y_m:
-            self._held_y.append(latest.y)
+        moving_y = self.follow.reader.latest.y if self.follow.reader.latest.valid else 0.0
+        tcp = self.backend.arm.tcp_pose()
+        back = Pose(self.fixed_pose.x + cfg.return_offset_m, self.fixed_pose.y - moving_y,
+                    tcp.z, tcp.rx, tcp.ry, tcp.rz)
         self._phases = [
             ("hold", lambda: self.moving.start_grasp(cfg.hold_current_ma, settle_s=cfg.settle_s),
-             lambda: self._watching(self.moving.step)),
-            ("open fixed", lambda: self.fixed.start_open(settle_s=0.05),
-             lambda: self._watching(self.fixed.step)),
-            ("return", self._start_return, self.motion.step),
+             self.moving.step),
+            ("open fixed", lambda: self.fixed.start_open(settle_s=0.05), self.fixed.step),
+            ("return", lambda: self.motion.start_move(back, speed_m_s=cfg.move_speed_m_s,
+                                                      timeout_s=15.0), self.motion.step),
             ("close fixed", lambda: self.fixed.start_grasp(cfg.fixed_current_ma,
                                                            settle_s=cfg.settle_s),
              self.fixed.step),
@@ -260,23 +253,6 @@ class RegraspSkill:
         self.message = f"{self.kind} regrasp: {name}"
         starter()
 
-    def _watching(self, stepper: Callable[[], SkillStatus]) -> SkillStatus:
-        """Step a hold phase while the moving sensor keeps reading where the cable lies (it
-        can still slip in the grip: traced, 2 mm while the fixed gripper let go)."""
-        est = self.follow.reader.poll()
-        if est is not None and est.valid and abs(est.y) < self.config.max_sensed_y_m:
-            self._held_y.append(est.y)
-        return stepper()
-
-    def _start_return(self) -> None:
-        # place the cable (its latest measured offset in the moving pad) on the fixed
-        # gripper's pad centre
-        moving_y = float(np.median(self._held_y)) if self._held_y else 0.0
-        tcp = self.backend.arm.tcp_pose()
-        back = Pose(self.fixed_pose.x + self.config.return_offset_m,
-                    self.fixed_pose.y - moving_y, tcp.z, tcp.rx, tcp.ry, tcp.rz)
-        self.motion.start_move(back, speed_m_s=self.config.move_speed_m_s, timeout_s=15.0)
-
     def _start_sense(self) -> None:
         self._moving_y = 0.0
         self._recentre = False
@@ -288,7 +264,7 @@ class RegraspSkill:
         if self.backend.clock.now() - self._phase_start < self.config.calm_s:
             return SkillStatus.RUNNING  # let the dangling part's swing die down first
         est = self.follow.reader.poll()
-        if est is not None and est.valid and abs(est.y) < self.config.max_sensed_y_m:
+        if est is not None and est.valid and abs(est.y) < MAX_PLAUSIBLE_Y_M:
             self._moving_y = est.y
             self._recentre = abs(est.y) > self.config.recentre_above_m
             if abs(est.y) > self._sensed_y_m - self.config.min_gain_m:
@@ -309,7 +285,7 @@ class RegraspSkill:
         """Released, the cable springs toward its natural place (it rests on the lower pad,
         whose sensor still sees it): re-read where it lies before moving across."""
         est = self.follow.reader.poll()
-        if est is not None and est.valid and abs(est.y) < self.config.max_sensed_y_m:
+        if est is not None and est.valid and abs(est.y) < MAX_PLAUSIBLE_Y_M:
             self._settled_y.append(est.y)
         if self.backend.clock.now() - self._phase_start < self.config.resettle_s:
             return SkillStatus.RUNNING
