@@ -98,3 +98,22 @@ def test_report_rows_name_their_fault_case(tmp_path):
     text = write_report(tmp_path, "Faults", rows, argv=["bench", "faults"]).read_text()
     assert "| fault | controller |" in text and "suite" not in text.split("Command")[1]
     assert "| 50 ms latency | lqr | usb_nylon | 0.025 | 5 | 0.800 ± 0.000 |" in text
+
+
+def test_run_reproduces_a_bench_trial(capsys):
+    """README's promise: ``cabletree run`` with a trial's seed and condition replays it (same
+    simulation, same metrics), so a lost bench trial can be looked at with ``--log`` and
+    ``--record``."""
+    from cabletree.bench.trials import run_trial
+    from cabletree.cli import main
+
+    seed = 865835247
+    condition = {"tree": "follow_cable.yaml", "controller": "lqr", "cable": "usb_nylon",
+                 "speed_m_s": 0.025, "faults": {"tactile_drop": 0.1}, "max_time_s": 3.0}
+    trial = run_trial(condition, seed)
+    assert main(["run", "trees/follow_cable.yaml", "--cable", "usb_nylon", "--seed", str(seed),
+                 "--tactile-drop", "0.1", "--max-time", "3", "--json"]) in (0, 1)
+    ran = json.loads(capsys.readouterr().out)
+    assert ran["ticks"] == trial["ticks"] > 0
+    assert ran["followed_fraction"] == trial["followed_fraction"] > 0.0
+    assert ran["sim_time_s"] == trial["sim_time_s"]
