@@ -74,6 +74,21 @@ def test_rubbing_short_of_the_seat_is_not_the_seat():
     assert descended >= PLANNED + 0.0009, descended
 
 
+def test_rubbing_inside_the_seat_zone_is_pushed_through():
+    """A 1.5 N step of the load 0.3 mm short of the planned depth that then stays steady (the
+    pin rubbing in the bore's last millimetres: traced in the sim, taken for the seat 0.7 mm
+    short of it) is pushed through; the housing's stop 1 mm past the plan is the seat."""
+    def load(d: float) -> float:
+        rub = 1.5e-4 if d > PLANNED - 0.0003 else 0.0
+        seat = 0.5 * max(0.0, d - (PLANNED + 0.001))
+        return 2e-4 + rub + seat
+
+    status, message, descended = push(load, DEPTH)
+    assert status == SkillStatus.SUCCESS, message
+    assert message.startswith("seated"), message
+    assert descended >= PLANNED + 0.0009, descended
+
+
 def test_a_hard_stop_near_the_planned_depth_is_the_seat():
     """The housing met 1.5 mm short of the planned depth (the tip estimate too long): only the
     full load counts there, and it does."""
@@ -86,8 +101,9 @@ def test_a_hard_stop_near_the_planned_depth_is_the_seat():
     status, message, descended = push(load, DEPTH)
     assert status == SkillStatus.SUCCESS, message
     assert message.startswith("seated"), message
-    # the jam load (5 N, 0.5 mm of D) builds over 1 mm of this profile's push
-    assert stop + 0.0005 <= descended < stop + 0.0012
+    # the load builds 0.5 mm of D per mm: the seat zone's light change and its confirmation
+    # (half as much again) come within 1.5 mm of the stop
+    assert stop + 0.0005 <= descended < stop + 0.0015
 
 
 @pytest.mark.parametrize("stop_short_m", [0.004, 0.008])

@@ -390,6 +390,12 @@ class InsertSkill:
     """Near the full depth (within :data:`SEAT_FEEL_M`), a change of the load on the gel
     this large, from its level on entering that zone (up or down: the housing meeting the jack
     may relieve the plug's weight on the gel), counts as the seat."""
+    CONFIRM_M = 6e-4
+    """A light change (:data:`SEAT_FORCE_N`) in the seat zone is confirmed by pushing on up to
+    this far: on the housing's stop the load keeps changing (half as much again, or the full
+    ``max_force_n``) or the arm stalls; the pin rubbing in the bore (traced: a 1 N change
+    0.7 mm short of the seat, taken for it) holds a steady load, which becomes the zone's new
+    level."""
     SEARCH_STEP_M = 4e-4
     """Spacing of the search pattern (rings round the aligned place): under the chamfer's
     capture range, so some place of the pattern leads the pin in."""
@@ -428,6 +434,8 @@ class InsertSkill:
         self._d_seat = 0.0
         self._d_zone: float | None = None
         self._recent_d: list[float] = []
+        self._confirm_from: float | None = None
+        self._confirm_d = 0.0
         self._thetas: list[float] = []
         self._progress: list[tuple[float, float]] = []
         self._push_start_s = 0.0
@@ -488,6 +496,7 @@ class InsertSkill:
         self._phase = "push"
         self._d0 = None
         self._d_zone = None
+        self._confirm_from = None
         self._recent_d = []
         self._progress = []
         self._push_start_s = self.backend.clock.now()
@@ -588,10 +597,28 @@ class InsertSkill:
                 base, limit = ((self._d_zone, self._d_seat) if self._d_zone is not None
                                else (self._d0, self._d_limit))
                 change = est.friction_d - base
-                if abs(change) > limit:
-                    # the load on the gel changed: the pin (or the housing) met the jack
+                if self._d_zone is not None and abs(change) > self._d_limit:
                     return self._stopped(descended, f"marker shear changed by "
                                                     f"{change * 1e3:+.2f} mm")
+                if abs(change) > limit:
+                    if self._d_zone is None:
+                        # the load on the gel changed: the pin (or the housing) met the jack
+                        return self._stopped(descended, f"marker shear changed by "
+                                                        f"{change * 1e3:+.2f} mm")
+                    if self._confirm_from is None:
+                        # light: push on to see whether the load keeps changing
+                        self._confirm_from, self._confirm_d = descended, est.friction_d
+                    elif abs(est.friction_d - self._confirm_d) > 0.5 * limit:
+                        return self._stopped(descended, f"marker shear changed by "
+                                                        f"{change * 1e3:+.2f} mm and kept "
+                                                        f"changing")
+                    elif descended - self._confirm_from >= self.CONFIRM_M:
+                        # pushed on with a steady load: the pin rubbing, not the seat
+                        self._d_zone = float(np.median([*self._recent_d, est.friction_d]))
+                        self._confirm_from = None
+                elif self._confirm_from is not None and \
+                        descended - self._confirm_from >= self.CONFIRM_M:
+                    self._confirm_from = None  # the change passed: it was not the seat
             self._recent_d = [*self._recent_d, est.friction_d][-3:]
         self._progress.append((now, descended))
         while now - self._progress[0][0] > self.STALL_S:
