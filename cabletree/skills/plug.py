@@ -593,32 +593,16 @@ class InsertSkill:
                 # steadily; from here on only a change of that load counts
                 self._d_zone = float(np.median(self._recent_d)) if self._recent_d else \
                     est.friction_d
-            else:
-                base, limit = ((self._d_zone, self._d_seat) if self._d_zone is not None
-                               else (self._d0, self._d_limit))
-                change = est.friction_d - base
-                if self._d_zone is not None and abs(change) > self._d_limit:
+            elif self._d_zone is None:
+                change = est.friction_d - self._d0
+                if abs(change) > self._d_limit:
+                    # the load on the gel changed: the pin (or the housing) met the jack
                     return self._stopped(descended, f"marker shear changed by "
                                                     f"{change * 1e3:+.2f} mm")
-                if abs(change) > limit:
-                    if self._d_zone is None:
-                        # the load on the gel changed: the pin (or the housing) met the jack
-                        return self._stopped(descended, f"marker shear changed by "
-                                                        f"{change * 1e3:+.2f} mm")
-                    if self._confirm_from is None:
-                        # light: push on to see whether the load keeps changing
-                        self._confirm_from, self._confirm_d = descended, est.friction_d
-                    elif abs(est.friction_d - self._confirm_d) > 0.5 * limit:
-                        return self._stopped(descended, f"marker shear changed by "
-                                                        f"{change * 1e3:+.2f} mm and kept "
-                                                        f"changing")
-                    elif descended - self._confirm_from >= self.CONFIRM_M:
-                        # pushed on with a steady load: the pin rubbing, not the seat
-                        self._d_zone = float(np.median([*self._recent_d, est.friction_d]))
-                        self._confirm_from = None
-                elif self._confirm_from is not None and \
-                        descended - self._confirm_from >= self.CONFIRM_M:
-                    self._confirm_from = None  # the change passed: it was not the seat
+            else:
+                seated = self._feel_seat(est.friction_d, descended)
+                if seated is not None:
+                    return seated
             self._recent_d = [*self._recent_d, est.friction_d][-3:]
         self._progress.append((now, descended))
         while now - self._progress[0][0] > self.STALL_S:
@@ -637,6 +621,26 @@ class InsertSkill:
         vx, vy = self._centring(self.reader.latest, descended)
         self.backend.arm.set_tcp_velocity([vx, vy, -speed, 0.0, 0.0, 0.0], 2 * self.period_s)
         return SkillStatus.RUNNING
+
+    def _feel_seat(self, d: float, descended: float) -> SkillStatus | None:
+        """The seat zone's test on one reading of the load ``d`` (:data:`CONFIRM_M`): the
+        status if the push ends here, else None."""
+        change = d - self._d_zone
+        if abs(change) > self._d_limit:
+            return self._stopped(descended, f"marker shear changed by {change * 1e3:+.2f} mm")
+        light = abs(change) > self._d_seat
+        if self._confirm_from is None:
+            if light:  # push on to see whether the load keeps changing
+                self._confirm_from, self._confirm_d = descended, d
+            return None
+        if light and abs(d - self._confirm_d) > 0.5 * self._d_seat:
+            return self._stopped(descended, f"marker shear changed by {change * 1e3:+.2f} mm "
+                                            f"and kept changing")
+        if descended - self._confirm_from >= self.CONFIRM_M:
+            if light:  # pushed on with a steady load: the pin rubbing, not the seat
+                self._d_zone = float(np.median([*self._recent_d, d]))
+            self._confirm_from = None
+        return None
 
     def _tip_offset(self, tcp: Pose, y_m: float, theta_rad: float) -> np.ndarray:
         """The pin's tip relative to the TCP (world, horizontal) for a plug at (y, theta)."""
