@@ -28,6 +28,7 @@ def _hanging_scene(cable: str, squeeze_n: float):
     tcp = np.array([0.0, 0.0, 0.6])
     above = 0.06
     rope = Rope(world.client, spec, tcp + np.array([0.0, 0.0, above]), fixed_base=False)
+    world.add_pre_step(rope.apply_springs)
     # cable straight down: rotate the chain's x axis onto -z
     quat = np.array([0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4)])
     rope.set_configuration(tcp + np.array([0.0, 0.0, above]), quat, np.zeros(rope.n_joints))

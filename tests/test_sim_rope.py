@@ -35,6 +35,7 @@ def _sim_tip_deflection(spec: CableSpec) -> tuple[float, float]:
     fixed gripper's pad centre holds it), and the free length from that clamp."""
     world = World()
     rope = Rope(world.client, spec, np.array([0.0, 0.0, 0.5]))
+    world.add_pre_step(rope.apply_springs)
     world.step(4000)  # 4 s: the bending damping settles the oscillation
     nodes, _ = rope.link_frames()
     deflection = float(0.5 - nodes[-1][2])

@@ -238,6 +238,7 @@ class SimBackend(Backend):
                          time_step_s=self.world.dt)
         world = self.world
         self.rope.stamp = lambda: world.steps  # cache the chain's geometry per physics step
+        world.add_pre_step(self.rope.apply_springs)
         self.moving_body = MovingGripperBody(c, np.array(MOVING_TCP_START), geometry,
                                              self.servo_options, self.world.dt,
                                              self.world.options.gravity_m_s2)

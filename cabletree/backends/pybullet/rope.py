@@ -11,8 +11,11 @@ contacts.
 Cable torsion is not modelled (a round cable's twist does not change its imprint).
 
 Bending: a spring torque ``-k (q - q_rest) - c dq`` on every joint with ``k = EI / segment``
-(a discrete elastica), computed by PyBullet's explicit ``PD_CONTROL`` motor every physics step
-(measured identical to the same law applied from Python, at no Python cost per step).
+(a discrete elastica), applied as joint torques before every physics step
+(:meth:`Rope.apply_springs`, registered with the world's pre-step hooks). PyBullet's explicit
+``PD_CONTROL`` motor computes the same law bit for bit, but its server-side loop cost 0.14 ms
+a step on the 48 joints (half of ``stepSimulation`` in a still scene), against 0.065 ms for
+the read, the arithmetic and the write from Python (measured, session 7).
 ``q_rest`` carries the cable's natural (plastic) curvature:
 seeded random curvature and twist of the rest shape is what makes an open-loop slide lose the
 cable. The capsules' rotational inertia is scaled up (x ``inertia_scale``) so the explicit
@@ -91,6 +94,8 @@ class Rope:
 
     The cable's beginning (arc length 0) is the base link; arc length grows along the chain.
     Link ``i`` of :attr:`segment_links` is segment ``i`` (base = ``-1``).
+    The bending springs act only while :meth:`apply_springs` runs before every physics step
+    (``world.add_pre_step(rope.apply_springs)``; the backend registers it).
 
     Args:
         client: PyBullet client id.
@@ -235,18 +240,16 @@ class Rope:
         a = np.asarray(angles, float).reshape(self.n_joints)
         self.rest_angles = a.copy()
         self._rest_list = a.tolist()
-        self._apply_springs()
 
-    def _apply_springs(self) -> None:
-        # PD_CONTROL is an explicit PD torque computed by the physics server every step:
-        # tau = k (q_rest - q) - c dq, exactly the spring law, with no Python per step
-        n = self.n_joints
-        p.setJointMotorControlArray(self.body, self.joints, p.PD_CONTROL,
-                                    targetPositions=self._rest_list,
-                                    targetVelocities=[0.0] * n,
-                                    positionGains=[self.stiffness] * n,
-                                    velocityGains=[self.damping] * n,
-                                    forces=[1e3] * n, physicsClientId=self.client)
+    def apply_springs(self) -> None:
+        """Apply this step's bending torques ``k (q_rest - q) - c dq`` (call before every
+        physics step: :meth:`cabletree.backends.pybullet.world.World.add_pre_step`)."""
+        c = self.client
+        k, d = self.stiffness, self.damping
+        st = p.getJointStates(self.body, self.joints, physicsClientId=c)
+        forces = [k * (q0 - s[0]) - d * s[1] for s, q0 in zip(st, self._rest_list, strict=True)]
+        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=forces,
+                                    physicsClientId=c)
 
     def spring_torques(self) -> np.ndarray:
         """The bending torques acting now (for checks): ``k (q_rest - q) - c dq``."""
