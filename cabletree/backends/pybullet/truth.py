@@ -145,15 +145,13 @@ class GroundTruth:
         return out[0], out[1]
 
     def held(self) -> bool:
-        """Whether the moving gripper's pads touch the cable (a contact point that pushes).
-
-        Bullet also reports points up to its contact breaking threshold apart (``world.py``)
-        with no force: those are near, not held.
-        """
+        """Whether the moving gripper's pads touch the cable."""
         body = self.scene.moving_body
-        c, rope = self.scene.world.client, self.scene.rope.body
-        return any(cp[9] > 0.0 for link in (body.LOWER, body.UPPER)
-                   for cp in p.getContactPoints(body.body, rope, link, physicsClientId=c))
+        c = self.scene.world.client
+        return bool(p.getContactPoints(body.body, self.scene.rope.body, body.LOWER,
+                                       physicsClientId=c)
+                    or p.getContactPoints(body.body, self.scene.rope.body, body.UPPER,
+                                          physicsClientId=c))
 
     def arc_at_moving_gripper(self) -> tuple[float, bool]:
         """Arc length of the cable point nearest the moving pad centre, and whether held.

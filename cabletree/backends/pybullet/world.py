@@ -33,24 +33,15 @@ class PhysicsOptions:
     25 mm/s, the cable drifted 0.35 mm in 3 s with the pyramid and 6.2 mm with the cone
     (Coulomb: 6.7 mm); at rest both hold.
 
-    The contact breaking threshold is the distance within which Bullet makes and keeps contact
-    points (its default is 20 mm). At 20 mm every capsule within 2 cm of a pad or of the jack
-    carried speculative contact rows through the solver, each with a Jacobian over the whole
-    48-joint chain, and a sliding cable's points stayed in a manifold over 2 cm of travel.
-    2 mm is still 8 times the largest approach in one step (the arm at 0.25 m/s), and cut
-    ``stepSimulation`` from 0.25 to 0.18 ms a step in the speed episode (session 7).
-
     Args:
         time_step_s: physics step.
         solver_iterations: constraint solver iterations per step.
         gravity_m_s2: gravity along -z.
-        contact_breaking_threshold_m: Bullet's contact breaking threshold.
     """
 
     time_step_s: float = 1e-3
     solver_iterations: int = 20
     gravity_m_s2: float = 9.81
-    contact_breaking_threshold_m: float = 0.002
 
 
 def gui_available() -> bool:
@@ -93,9 +84,7 @@ class World:
         p.setPhysicsEngineParameter(fixedTimeStep=o.time_step_s,
                                     numSolverIterations=o.solver_iterations,
                                     numSubSteps=0, deterministicOverlappingPairs=1,
-                                    enableConeFriction=1,
-                                    contactBreakingThreshold=o.contact_breaking_threshold_m,
-                                    physicsClientId=c)
+                                    enableConeFriction=1, physicsClientId=c)
         if self.gui:
             p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
             p.resetDebugVisualizerCamera(0.7, 30, -25, [0.2, 0, 0.2], physicsClientId=c)
