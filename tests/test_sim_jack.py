@@ -52,15 +52,6 @@ def test_pin_stays_out_when_far_off_the_bore(angle_deg):
     assert depth < 0.001, f"{angle_deg} deg: the pin went {depth * 1e3:.2f} mm in"
 
 
-@pytest.mark.parametrize("offset_mm, angle_deg", [(5.0, 0.0), (7.0, 45.0), (10.0, 90.0),
-                                               (6.2, 135.0)])
-def test_pin_beside_the_bore_stops_on_the_face(offset_mm, angle_deg):
-    # beyond the top ring (6.35 mm) the face plate holds it up, the ring-to-plate seam too
-    # (6.2 mm at 135 deg is the square hole's corner); without the plate it went down beside
-    depth = _push_pin(offset_mm * 1e-3, angle_deg=angle_deg)
-    assert depth < 0.001, f"{offset_mm} mm at {angle_deg} deg: the tip went {depth * 1e3:.2f} mm"
-
-
 @pytest.mark.parametrize("angle_deg", [45.0, 225.0])
 def test_pin_seats_off_axis_in_every_direction(angle_deg):
     depth = _push_pin(0.4e-3, angle_deg=angle_deg)

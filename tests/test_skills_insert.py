@@ -7,7 +7,6 @@ seat, the housing meeting the jack's top, a jam on the jack's face.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import pytest
@@ -23,19 +22,16 @@ from cabletree.types import CableEstimate, Pose
 class ScriptedReader:
     """Stands in for the moving sensor's reader: D as a function of the descent."""
 
-    def __init__(self, backend: KinematicBackend, load: Callable[[float], float],
-                 offset: Callable[[float], float] = lambda d: 0.0):
+    def __init__(self, backend: KinematicBackend, load: Callable[[float], float]):
         self.backend = backend
         self.z0 = backend.arm.tcp_pose().z
         self.load = load
-        self.offset = offset
         self.latest = CableEstimate()
 
     def poll(self) -> CableEstimate:
-        d = self.z0 - self.backend.arm.tcp_pose().z
-        self.latest = CableEstimate(y=self.offset(d), theta=0.0, quality=1.0,
-                                    friction_d=self.load(d), valid=True, width=0.004,
-                                    contact_area=2e-5)
+        d = self.load(self.z0 - self.backend.arm.tcp_pose().z)
+        self.latest = CableEstimate(y=0.0, theta=0.0, quality=1.0, friction_d=d, valid=True,
+                                    width=0.004, contact_area=2e-5)
         return self.latest
 
 
@@ -122,62 +118,3 @@ def test_a_stop_well_short_of_the_depth_is_a_jam(stop_short_m):
     assert status == SkillStatus.FAILURE
     assert message.startswith("jammed"), message
     assert descended < PLANNED - SEAT_TOLERANCE_M
-
-
-def test_centring_does_not_walk_the_tcp_off_with_a_pin_the_bore_does_not_hold():
-    """The plug sits 1 mm across the pad from its free pose once the push is under way, and
-    moving the TCP does not change that (the pin is not in the bore: nothing holds its tip).
-    The centring then pushes sideways all the push long; it stays within its travel bound
-    (traced in the sim before the bound: 26 mm, off the jack's top)."""
-    spec = load_cable("headphone")
-    with KinematicBackend(spec) as backend:
-        ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
-        ctx._skills["tactile.moving"] = ScriptedReader(
-            backend, lambda d: 2e-4, offset=lambda d: 0.001 if d > HOVER_M + 0.001 else 0.0)
-        skill = InsertSkill(ctx)
-        rate = Rate(backend.clock, ctx.config.control_rate_hz)
-        start = backend.arm.tcp_pose()
-        skill.start(Pose(0.5, 0.0, 0.1), depth_m=DEPTH, speed_m_s=0.005, search=False,
-                    centring=True)
-        travel, status = 0.0, SkillStatus.RUNNING
-        for _ in range(20000):
-            status = skill.step()
-            tcp = backend.arm.tcp_pose()
-            travel = max(travel, math.hypot(tcp.x - start.x, tcp.y - start.y))
-            if status != SkillStatus.RUNNING:
-                break
-            rate.sleep()
-    assert status == SkillStatus.FAILURE
-    assert "not in the bore" in skill.message, skill.message
-    # it did centre (the shift was seen) but no further than the bound, plus one tick's move
-    assert travel > 0.5 * InsertSkill.MAX_CENTRING_TRAVEL_M
-    assert travel <= InsertSkill.MAX_CENTRING_TRAVEL_M + 2 * InsertSkill.MAX_CENTRING_M_S / 125
-
-
-def test_the_plug_swinging_across_the_pad_short_of_the_seat_is_a_block():
-    """The pin catches on the chamfer's edge 6 mm down and the plug swings 2 mm across the pad
-    while the gel's load stays under the jam limit (traced in the sim: that push went on and
-    its end was taken for the seat): the push stops there as blocked, not seated."""
-    spec = load_cable("headphone")
-    with KinematicBackend(spec) as backend:
-        ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
-        ctx._skills["tactile.moving"] = ScriptedReader(
-            backend, lambda d: 2e-4, offset=lambda d: -0.002 if d > 0.006 else 0.0005)
-        skill = InsertSkill(ctx)
-        rate = Rate(backend.clock, ctx.config.control_rate_hz)
-        skill.start(Pose(0.5, 0.0, 0.1), depth_m=DEPTH, speed_m_s=0.005, search=False,
-                    centring=False)
-        status, deepest = SkillStatus.RUNNING, 0.0
-        for _ in range(20000):
-            status = skill.step()
-            deepest = max(deepest, skill._descended())
-            if status != SkillStatus.RUNNING:
-                break
-            rate.sleep()
-        descended = skill._descended()
-    assert status == SkillStatus.FAILURE
-    assert skill.message.startswith("jammed") and "moved 2.5 mm" in skill.message, skill.message
-    assert 0.006 <= deepest < 0.0075, deepest
-    # no search round a plug that has moved: it lifts back to where the push began, so the
-    # tree can align again from there
-    assert abs(descended) < 1e-4, descended

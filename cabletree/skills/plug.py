@@ -410,21 +410,6 @@ class InsertSkill:
     bore while pushing (:meth:`_centring`)."""
     MAX_CENTRING_M_S = 0.002
     """Bound on that sideways speed."""
-    MAX_CENTRING_TRAVEL_M = 0.0015
-    """Bound on how far the centring takes the TCP from where the push began. A pin that is
-    not held by the bore (blocked on the chamfer, or beside the bore) moves with the TCP, so
-    its shift in the grip never closes: traced in two of session 6's lost insertion trials
-    (seeds 1133340832 and 76048053), the TCP walked 26 mm sideways at the speed bound, off
-    the jack's top, and the pin went down beside the jack. The bore's hold needs far less
-    (the gel's compliance, under a millimetre); a larger error is the search's to find."""
-    SHIFT_STOP_M = 1e-3
-    """Short of the seat, the plug moving this far across the pad from its pose before the
-    push met anything means the pin is blocked and the plug pivots in the grip (traced: a pin
-    1 mm off the bore caught on the chamfer's edge, the gel's load rose by 2 N, under the jam
-    limit, and the plug swung 4 mm across the pad, then 50 deg; seated pushes moved it under
-    0.05 mm and 0.2 deg)."""
-    TURN_BLOCK_RAD = math.radians(2.0)
-    """The same for the plug's angle in the grip."""
     STALL_S = 0.3
     """The arm descending less than a quarter of the slow speed over this long has stalled
     (something under the gripper holds it)."""
@@ -460,8 +445,6 @@ class InsertSkill:
         self._xy0 = (0.0, 0.0)
         self._lift_to_z = 0.0
         self._free_pose: tuple[float, float] | None = None
-        self._push_xy = np.zeros(2)
-        self._pose0: tuple[float, float] | None = None
         self.centring = True
         self.motion = context.skill("motion")
 
@@ -518,9 +501,6 @@ class InsertSkill:
         self._progress = []
         self._push_start_s = self.backend.clock.now()
         self._free_pose = None
-        self._pose0 = None
-        tcp = self.backend.arm.tcp_pose()
-        self._push_xy = np.array([tcp.x, tcp.y])
 
     def _descended(self) -> float:
         return self._z0 - self.backend.arm.tcp_pose().z
@@ -545,17 +525,6 @@ class InsertSkill:
             self.message += f" (searched {len(self._offsets)} places round the bore)"
         return SkillStatus.FAILURE
 
-    def _abandon(self, why: str) -> SkillStatus:
-        """Blocked with the plug moved in the grip: the search's places assume the pose the
-        plug was aligned in, so lift back to where the push began and fail (a tree can align
-        again and retry: ``trees/subtrees/insert.yaml``)."""
-        self.stop()
-        self.message = f"jammed {self._descended() * 1e3:.1f} mm down: {why}"
-        self._lift_to_z = self._z0
-        self._phase = "retreat"
-        self._active = True
-        return SkillStatus.RUNNING
-
     def _begin_lift(self, descended: float) -> None:
         """Blocked above the seat: lift off (out of the bore if it went in) for the next try."""
         in_bore = descended > HOVER_M + 2 * SEAT_TOLERANCE_M
@@ -573,12 +542,6 @@ class InsertSkill:
                 self.stop()
                 return SkillStatus.SUCCESS
             arm.set_tcp_velocity([0.0, 0.0, SLOW_M_S, 0.0, 0.0, 0.0], 2 * self.period_s)
-            return SkillStatus.RUNNING
-        if self._phase == "retreat":
-            if arm.tcp_pose().z >= self._lift_to_z - 5e-5:
-                self.stop()
-                return SkillStatus.FAILURE
-            arm.set_tcp_velocity([0.0, 0.0, self._speed, 0.0, 0.0, 0.0], 2 * self.period_s)
             return SkillStatus.RUNNING
         if self._phase == "lift":
             if arm.tcp_pose().z >= self._lift_to_z - 5e-5:
@@ -614,15 +577,6 @@ class InsertSkill:
         near_seat = descended >= self._depth - SEAT_TOLERANCE_M
         feel_seat = descended >= self._depth - SEAT_FEEL_M
         est = self.reader.poll()
-        if est is not None and est.valid:
-            if descended < HOVER_M:
-                self._pose0 = (est.y, est.theta)  # not in contact yet: the free pose
-            elif self._pose0 is not None and not near_seat:
-                shift = abs(est.y - self._pose0[0])
-                turn = abs(est.theta - self._pose0[1])
-                if shift > self.SHIFT_STOP_M or turn > self.TURN_BLOCK_RAD:
-                    return self._abandon(f"the plug moved {shift * 1e3:.1f} mm and turned "
-                                         f"{math.degrees(turn):.1f} deg in the grip")
         if est is not None and est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M:
             self._thetas.append(est.theta)
             if len(self._thetas) > 6 and near_seat:
@@ -714,11 +668,6 @@ class InsertSkill:
         n = float(np.linalg.norm(v))
         if n > self.MAX_CENTRING_M_S:
             v *= self.MAX_CENTRING_M_S / n
-        away = np.array([tcp.x, tcp.y]) - self._push_xy
-        dist = float(np.linalg.norm(away))
-        if dist >= self.MAX_CENTRING_TRAVEL_M:
-            out = away / dist
-            v = v - max(float(v @ out), 0.0) * out  # no further out; back in is allowed
         return float(v[0]), float(v[1])
 
     def stop(self) -> None:

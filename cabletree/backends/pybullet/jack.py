@@ -8,9 +8,7 @@ inner faces form a cone from the bore radius at ``chamfer_m`` below the top to
 edge, so the lead-in cannot block the bore. A third ring, whose inner faces stand at the
 chamfer's top radius, makes the solid top face the plug's housing rests on (without it the
 housing slid down the outside of the tilted boxes and the pin went on into the bottom). A
-plate closes the bottom, and a face plate round the top ring (the panel a jack is set in)
-stops a pin that misses the bore: without it a pin a few millimetres off slid off the ring's
-edge and went down beside the jack unfelt (session 7, two lost insertion trials).
+plate closes the bottom.
 """
 
 from __future__ import annotations
@@ -64,8 +62,6 @@ class Jack:
     circumference)."""
     TOP_RING_M = 0.003
     """Height of the ring that forms the top face (from the top down)."""
-    FACE_HALF_M = 0.012
-    """Half the side of the square face plate round the top ring (flush with the top)."""
 
     def __init__(self, client: int, pose: Pose, options: JackOptions = JackOptions()):
         self.client = client
@@ -76,13 +72,9 @@ class Jack:
         rot = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz])
         self.rotation = rot
         outer = self.bore_radius_m + options.wall_m + 0.004
-        face = self.FACE_HALF_M
-        vis = p.createVisualShapeArray(
-            [p.GEOM_CYLINDER, p.GEOM_BOX], radii=[outer, 0.0], lengths=[options.depth_m, 0.0],
-            halfExtents=[[0.0, 0.0, 0.0], [face, face, self.TOP_RING_M / 2.0]],
-            visualFramePositions=[[0, 0, -options.depth_m / 2 - 1e-4],
-                                  [0, 0, -self.TOP_RING_M / 2.0 - 1e-4]],
-            rgbaColors=[[0.2, 0.5, 0.2, 1], [0.25, 0.25, 0.3, 1]], physicsClientId=client)
+        vis = p.createVisualShape(p.GEOM_CYLINDER, radius=outer, length=options.depth_m,
+                                  visualFramePosition=[0, 0, -options.depth_m / 2 - 1e-4],
+                                  rgbaColor=[0.2, 0.5, 0.2, 1], physicsClientId=client)
         self.bodies: list[int] = []
         """The static bodies the socket is made of (a compound shape holds at most
         :data:`MAX_CHILDREN` boxes)."""
@@ -140,17 +132,6 @@ class Jack:
         halves.append([rb + o.wall_m, rb + o.wall_m, 0.001])
         positions.append([0, 0, -o.depth_m - 0.001])
         orientations.append([0, 0, 0, 1])
-        # face plate: four boxes framing a square hole whose corners lie on the top ring
-        hole = (rb + c + o.wall_m) / math.sqrt(2.0)
-        big, z = self.FACE_HALF_M, -self.TOP_RING_M / 2.0
-        for sx, sy in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-            if sx == 0:  # the full-width boxes on the +-y sides
-                halves.append([big, (big - hole) / 2.0, self.TOP_RING_M / 2.0])
-                positions.append([0.0, sy * (big + hole) / 2.0, z])
-            else:
-                halves.append([(big - hole) / 2.0, hole, self.TOP_RING_M / 2.0])
-                positions.append([sx * (big + hole) / 2.0, 0.0, z])
-            orientations.append([0, 0, 0, 1])
         return halves, positions, orientations
 
     def to_local(self, point: np.ndarray) -> np.ndarray:
