@@ -133,6 +133,8 @@ class Rope:
         self.stamp: Callable[[], int] | None = None
         self._frames_key = None
         self._frames = (np.zeros((0, 3)), np.zeros((0, 4)))
+        self._spline_key = None
+        self._spline: tuple[PchipInterpolator, np.ndarray, np.ndarray] | None = None
         self._build(np.asarray(start, float))
         self.set_rest_angles(np.zeros(self.n_joints))
 
@@ -264,6 +266,7 @@ class Rope:
         c = self.client
         seg = self.segment_m
         self._frames_key = None
+        self._spline_key = None
         rot = Rotation.from_quat(base_quat)
         com = np.asarray(base_position) + rot.apply([seg / 2.0, 0, 0])
         p.resetBasePositionAndOrientation(self.body, com.tolist(), list(base_quat),
@@ -355,8 +358,15 @@ class Rope:
         Returns:
             ``(points K x 3, radius K)``.
         """
-        pts, s, radius = self.centreline()
-        spline = PchipInterpolator(s, pts, axis=0)
+        key = self.stamp() if self.stamp is not None else None
+        if key is None or self._spline_key != key:
+            # both sensors and the truth's samples of one step share the spline: building
+            # it was half of a tactile frame's contact query (0.5 ms, measured session 7)
+            pts, s, radius = self.centreline()
+            self._spline = (PchipInterpolator(s, pts, axis=0), s, radius)
+            self._spline_key = key
+        assert self._spline is not None
+        spline, s, radius = self._spline
         sq = np.clip(np.asarray(s_query, float), s[0], s[-1])
         out = spline(sq)
         # the plug's radius changes in steps: pick the radius of the piece the point lies on
