@@ -133,7 +133,6 @@ class Rope:
         self.stamp: Callable[[], int] | None = None
         self._frames_key = None
         self._frames = (np.zeros((0, 3)), np.zeros((0, 4)))
-        self._spline_key = None
         self._spline: tuple[PchipInterpolator, np.ndarray, np.ndarray] | None = None
         self._build(np.asarray(start, float))
         self.set_rest_angles(np.zeros(self.n_joints))
@@ -253,20 +252,12 @@ class Rope:
         p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=forces,
                                     physicsClientId=c)
 
-    def spring_torques(self) -> np.ndarray:
-        """The bending torques acting now (for checks): ``k (q_rest - q) - c dq``."""
-        st = p.getJointStates(self.body, self.joints, physicsClientId=self.client)
-        q = np.array([s[0] for s in st])
-        dq = np.array([s[1] for s in st])
-        return self.stiffness * (self.rest_angles - q) - self.damping * dq
-
     def set_configuration(self, base_position: np.ndarray, base_quat: np.ndarray,
                           angles: np.ndarray, velocities: np.ndarray | None = None) -> None:
         """Place the chain: base pose of the cable's beginning, then every joint angle."""
         c = self.client
         seg = self.segment_m
         self._frames_key = None
-        self._spline_key = None
         rot = Rotation.from_quat(base_quat)
         com = np.asarray(base_position) + rot.apply([seg / 2.0, 0, 0])
         p.resetBasePositionAndOrientation(self.body, com.tolist(), list(base_quat),
@@ -303,6 +294,7 @@ class Rope:
         nodes.append(nodes[-1] + along_x(quats[-1], seg))
         self._frames = (np.asarray(nodes), np.asarray(quats))
         self._frames_key = key
+        self._spline = None  # built from these frames when first asked (smooth_axis)
         return self._frames
 
     def plug_frame(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -358,14 +350,12 @@ class Rope:
         Returns:
             ``(points K x 3, radius K)``.
         """
-        key = self.stamp() if self.stamp is not None else None
-        if key is None or self._spline_key != key:
+        self.link_frames()  # a new step's frames drop the previous step's spline
+        if self._spline is None:
             # both sensors and the truth's samples of one step share the spline: building
             # it was half of a tactile frame's contact query (0.5 ms, measured session 7)
             pts, s, radius = self.centreline()
             self._spline = (PchipInterpolator(s, pts, axis=0), s, radius)
-            self._spline_key = key
-        assert self._spline is not None
         spline, s, radius = self._spline
         sq = np.clip(np.asarray(s_query, float), s[0], s[-1])
         out = spline(sq)
