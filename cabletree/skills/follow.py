@@ -6,7 +6,9 @@ Each :meth:`FollowSkill.step` is one arm control cycle (the runner's rate, 125 H
    from the TCP pose, the measured y and the calibrated fixed-gripper pose) and the
    about-to-fall check;
 2. every grip period (60 Hz) integrate the grip controller's finger-opening velocity into the
-   width target;
+   width target; while the fingers stand open past the cable's diameter (a stiff cable tilted
+   between the pads, or an opening that left the cable) close them instead, with the full
+   current (:data:`PRY_MARGIN_M`);
 3. send the pose controller's TCP twist.
 
 The skill never reads the simulator's truth. It holds still (RUNNING) once it has travelled
@@ -38,6 +40,7 @@ from cabletree.types import Pose
 if TYPE_CHECKING:
     from cabletree.skills.context import RobotContext
     from cabletree.skills.tactile import TactileReader
+    from cabletree.types import CableEstimate
 
 __all__ = ["DEFAULT_FIXED_GRIPPER", "FollowSkill"]
 
@@ -67,6 +70,17 @@ END_OVERSHOOT_M = 0.02
 
 MAX_PLAUSIBLE_Y_M = 0.0075
 """Half the pad's width: an estimate further off centre is a misreading, taken as invalid."""
+
+PRY_MARGIN_M = 0.5e-3
+"""Finger opening beyond the cable's diameter from which the cable is prying the fingers
+apart. The pads are horizontal, so a stiff cable's dangling part bends it across the pads;
+a squeeze too weak to hold that moment lets it tilt between them and lift the upper finger
+(the HDMI cable at 2.4 N opened the fingers to 8.4-9.9 mm, 7 mm cable), until only an edge
+of the pad touches it and the imprint is gone. The grip controller's friction loop cannot
+see this: the tilted cable still rubs, so it keeps asking for less squeeze."""
+
+PRY_GAIN_PER_S = 5.0
+"""Closing velocity of the width target per metre of opening past the pry margin, 1/s."""
 
 FALL_LIMITS = FallLimits(max_abs_y_m=0.004)
 """About to fall at |y| >= 4 mm: at 5 mm the emergency regrasp, which carries the cable back
@@ -100,6 +114,8 @@ class FollowSkill:
         self._active = False
         self._about = False
         self._width_target = 0.0
+        self._latest: CableEstimate | None = None
+        self._grasp_current_ma: float | None = None
         self._next_grip = 0.0
         self._last_t = 0.0
         self._last_x = 0.0
@@ -131,6 +147,8 @@ class FollowSkill:
         # moves it.
         gripper = self.backend.moving_gripper
         self._width_target = max(gripper.width() - START_SQUEEZE_M, gripper.limits.min_width_m)
+        self._latest = None
+        self._grasp_current_ma = gripper.last_current_ma
         now = self.backend.clock.now()
         self._next_grip = now
         self._last_t = now
@@ -216,6 +234,7 @@ class FollowSkill:
         if est is not None:
             if est.valid and abs(est.y) > MAX_PLAUSIBLE_Y_M:
                 est = dataclasses.replace(est, valid=False)
+            self._latest = est
             if est.valid:
                 alpha = alpha_from_measurements(tcp, est.y, self.fixed_pose)
                 self.state = np.array([est.y, est.theta, alpha])
@@ -256,14 +275,33 @@ class FollowSkill:
         if now + 1e-9 < self._next_grip:
             return
         period = 1.0 / cfg.rate_hz
-        est = self.reader.latest
-        d, s = (est.friction_d, est.quality) if est.valid else (0.0, 0.0)
+        est = self._latest
+        d, s = (est.friction_d, est.quality) if est is not None and est.valid else (0.0, 0.0)
         gripper = self.backend.moving_gripper
         lim = gripper.limits
-        self._width_target += self.grip.update(d, s) * period
+        u = self.grip.update(d, s)
+        current = self._grasp_current_ma  # the grasp's current limit (None: keep the last)
+        excess = self._pry_excess_m(gripper.width())
+        if excess > 0.0:
+            # the cable is lifting the fingers: close, with the full current, whatever the
+            # friction loop asks
+            u = min(u, -min(PRY_GAIN_PER_S * excess, cfg.max_speed_m_s))
+            current = lim.max_current_ma
+        self._width_target += u * period
         self._width_target = min(max(self._width_target, lim.min_width_m), lim.max_width_m)
-        gripper.command_width(self._width_target)
+        gripper.command_width(self._width_target, current)
         self._next_grip += period * max(1, math.ceil((now - self._next_grip) / period + 1e-9))
+
+    def _pry_excess_m(self, width_m: float) -> float:
+        """How far the fingers stand open past the cable's diameter and the pry margin
+        (0 when they do not, the cable is unknown, or the width is a plug's housing)."""
+        cable = self.context.config.cable
+        if cable is None:
+            return 0.0
+        if cable.plug is not None and width_m > 0.5 * (cable.diameter_m
+                                                       + cable.plug.housing_diameter_m):
+            return 0.0
+        return max(width_m - cable.diameter_m - PRY_MARGIN_M, 0.0)
 
     def _lost(self) -> SkillStatus:
         self.stop()

@@ -1,0 +1,104 @@
+"""FollowSkill's grip cycle on the kinematic robot, fed a scripted tactile reading.
+
+The reading always reports friction well above the grip controller's target, so its friction
+loop alone keeps opening the fingers. What the skill must add: when the fingers stand open
+past the cable's diameter (a stiff cable tilted between the pads props them apart), it closes
+them with the full current instead; on a cable lying flat it leaves the friction loop alone,
+and on a plug's housing it does not take the housing for a prying cable.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from cabletree.backends.base import Rate
+from cabletree.cables import load_cable
+from cabletree.skills.context import RobotContext, RunConfig
+from cabletree.skills.follow import PRY_MARGIN_M, START_SQUEEZE_M
+from cabletree.testing import KinematicBackend
+from cabletree.types import CableEstimate
+
+GRASP_MA = 300.0
+
+
+class RubbingReader:
+    """The moving reader: a centred, aligned cable with a strong friction signal."""
+
+    def __init__(self, friction_d_m: float = 0.6e-3):
+        self.friction_d_m = friction_d_m
+        self.latest = CableEstimate()
+        self.invalid_run = 0
+        self.plug = _NoPlug()
+
+    def poll(self) -> CableEstimate:
+        self.latest = CableEstimate(y=0.0, theta=0.0, quality=1.0, valid=True, width=0.003,
+                                    contact_area=6e-5, friction_d=self.friction_d_m)
+        return self.latest
+
+    def reset(self) -> None:
+        self.latest = CableEstimate()
+
+
+class _NoPlug:
+    detected = False
+
+    def update(self, estimate: CableEstimate) -> None:
+        pass
+
+
+def _follow_for(cable: str, held_width_m: float, seconds: float = 1.0):
+    """Grasp at 300 mA on an object ``held_width_m`` wide, follow for ``seconds``; return the
+    gripper, the width target the follow started from and the one it ended at."""
+    spec = load_cable(cable)
+    backend = KinematicBackend(spec)
+    gripper = backend.moving_gripper
+    gripper.object_width_m = held_width_m
+    ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
+    ctx._skills["tactile.moving"] = RubbingReader()
+    rate = Rate(backend.clock, ctx.config.control_rate_hz)
+    gripper.command_width(0.0, GRASP_MA)
+    for _ in range(200):
+        rate.sleep()
+    assert gripper.width() == pytest.approx(held_width_m, abs=1e-6)
+    follow = ctx.skill("follow")
+    follow.start(max_travel_m=0.45)
+    start_target = follow._width_target
+    for _ in range(round(seconds * ctx.config.control_rate_hz)):
+        follow.step()
+        rate.sleep()
+    follow.stop()
+    return backend, gripper, start_target, follow._width_target
+
+
+def test_a_cable_propping_the_fingers_open_is_squeezed_with_the_full_current():
+    spec = load_cable("hdmi_rubber")
+    backend, gripper, start, end = _follow_for("hdmi_rubber", spec.diameter_m + 2e-3)
+    with backend:
+        assert start == pytest.approx(spec.diameter_m + 2e-3 - START_SQUEEZE_M)
+        # the friction loop wanted to open; the target went down instead, by about the 5 mm/s
+        # bound for a second
+        assert end < start - 3e-3, (start, end)
+        assert gripper.last_current_ma == pytest.approx(gripper.limits.max_current_ma)
+
+
+@pytest.mark.parametrize("cable", ["hdmi_rubber", "usb_nylon"])
+def test_a_cable_lying_flat_leaves_the_friction_loop_in_charge(cable):
+    spec = load_cable(cable)
+    # flat: the fingers rest within the pry margin of the diameter
+    backend, gripper, start, end = _follow_for(cable, spec.diameter_m + 0.5 * PRY_MARGIN_M)
+    with backend:
+        assert end > start + 0.5e-3, (start, end)  # the loop opened against the friction
+        # ... until the fingers stood off the cable by the margin; there the squeeze stops
+        # them (the fake's fingers follow an opening target off the cable, as real ones do)
+        assert gripper.width() < spec.diameter_m + PRY_MARGIN_M + 0.3e-3
+        assert gripper.last_current_ma in (pytest.approx(GRASP_MA),
+                                           pytest.approx(gripper.limits.max_current_ma))
+
+
+def test_a_plug_housing_between_the_fingers_is_not_a_prying_cable():
+    spec = load_cable("headphone")
+    assert spec.plug is not None
+    backend, gripper, start, end = _follow_for("headphone", spec.plug.housing_diameter_m)
+    with backend:
+        assert end > start + 1e-3, (start, end)
+        assert gripper.last_current_ma == pytest.approx(GRASP_MA)
