@@ -132,9 +132,10 @@ def _estimate_record(est: Any) -> dict[str, Any]:
 
 
 def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
-                 t: float) -> dict[str, Any]:
+                 t: float, brief: bool = False) -> dict[str, Any]:
     """One run-log record: what the robot sensed and commanded this tick, the tree's state,
-    and (sim only, for replay and metrics) the ground truth."""
+    and (sim only, for replay and metrics) the ground truth; ``brief``: the time, the tree's
+    state and the TCP pose only."""
     backend = context.backend
     tip = tree.tip()
     record: dict[str, Any] = {"t": t, "status": tree.root.status.value,
@@ -142,6 +143,8 @@ def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
     if backend is None:
         return record
     record["tcp"] = backend.arm.tcp_pose().to_array()
+    if brief:
+        return record
     record["cmd"] = backend.arm.tcp_velocity()
     record["moving_width_m"] = backend.moving_gripper.width()
     record["moving_target_m"] = backend.moving_gripper.last_target_m
@@ -200,7 +203,8 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
         root: the tree, built with ``context`` (see :mod:`cabletree.tree_loader`).
         context: the robot context (with a backend).
         max_time_s: stop with status ``"timeout"`` after this much backend time (None: never).
-        log: a run log receiving one record per tick and the summary.
+        log: a run log receiving one record per tick and the summary. A log whose
+            ``brief_records`` attribute is true gets brief records (time, tree state, TCP).
         tree_name: the tree's name for the summary.
         observers: called after every tick as ``observer(tree, context, t)`` (status
             printing, video recording); they only look.
@@ -221,6 +225,9 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     exception: BaseException | None = None
     ticks = 0
     kept: dict[str, int] = {}
+    # a sink that keeps only the TCP path (a benchmark's) is spared the full record, whose
+    # ground truth (the smooth cable axis at the pad, each tick) was a sixth of a trial
+    brief = bool(getattr(log, "brief_records", False))
     try:
         tree.setup()
         rate = Rate(clock, config.control_rate_hz)
@@ -228,7 +235,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
             tree.tick()
             ticks += 1
             if log is not None:
-                log.tick(_tick_record(tree, context, clock.now() - t0))
+                log.tick(_tick_record(tree, context, clock.now() - t0, brief))
                 _keep_frames(context, log, kept)
             for observer in observers:
                 observer(tree, context, clock.now() - t0)

@@ -182,6 +182,39 @@ def test_run_with_a_log_writes_ticks_and_summary(load_tree, kinematic_context, t
     assert math.isclose(contents.ticks[-1]["t"], result.sim_time_s, abs_tol=1e-9)
 
 
+class _Sink:
+    """A run-log sink that keeps the records it is given."""
+
+    def __init__(self, brief: bool):
+        self.brief_records = brief
+        self.records: list[dict] = []
+
+    def tick(self, record):
+        self.records.append(record)
+
+    def summary(self, summary):
+        self.final = summary
+
+
+@pytest.mark.parametrize("brief", [False, True])
+def test_a_sink_asking_for_brief_records_gets_the_tcp_path_only(load_tree, kinematic_context,
+                                                                brief):
+    root = load_tree(GRASP_MOVE_OPEN, context=kinematic_context)
+    sink = _Sink(brief)
+    result = run_tree(root, kinematic_context, max_time_s=30.0, log=sink)
+    assert result.status == "success", result.error
+    assert len(sink.records) == result.ticks
+    keys = set().union(*(r.keys() for r in sink.records))
+    if brief:
+        assert keys == {"t", "status", "tip", "tcp"}
+    else:
+        assert {"tcp", "cmd", "moving_width_m", "regrasps"} <= keys
+    # the path is the same either way: the last record is at the jack
+    jack = kinematic_context.backend.landmarks()["jack"]
+    assert np.allclose(sink.records[-1]["tcp"][:3], jack.position + np.array([0, 0, 0.05]),
+                       atol=6e-4)
+
+
 def test_behaviours_whose_skill_is_missing_refuse_to_build_for_a_run(tmp_path, monkeypatch):
     from cabletree.skills import context as skill_context
     from cabletree.tree_loader import load_trees

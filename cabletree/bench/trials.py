@@ -121,6 +121,7 @@ class _TrajectoryLog:
         from cabletree.runlog import RunLog
 
         self.full = RunLog(log_dir, meta=meta) if log_dir else None
+        self.brief_records = self.full is None  # the trajectory needs the TCP only
         self.trajectory: list[list[float]] = []
         self._next_t = 0.0
 
