@@ -14,7 +14,7 @@ import pytest
 from cabletree.backends.base import Rate
 from cabletree.cables import load_cable
 from cabletree.skills.context import RobotContext, RunConfig
-from cabletree.skills.follow import PRY_MARGIN_M, START_SQUEEZE_M
+from cabletree.skills.follow import PRY_MARGIN_M, PRY_PERSIST_S, START_SQUEEZE_M
 from cabletree.testing import KinematicBackend
 from cabletree.types import CableEstimate
 
@@ -93,6 +93,18 @@ def test_a_cable_lying_flat_leaves_the_friction_loop_in_charge(cable):
         assert gripper.width() < spec.diameter_m + PRY_MARGIN_M + 0.3e-3
         assert gripper.last_current_ma in (pytest.approx(GRASP_MA),
                                            pytest.approx(gripper.limits.max_current_ma))
+
+
+def test_a_housing_sliding_in_does_not_set_off_the_squeeze():
+    # the fingers pass through the pry band for a few grip cycles on their way to the
+    # housing's width: shorter than PRY_PERSIST_S, so no closing and no current change
+    spec = load_cable("headphone")
+    assert spec.plug is not None
+    band = spec.diameter_m + PRY_MARGIN_M + 0.3e-3
+    backend, gripper, start, end = _follow_for("headphone", band, seconds=0.5 * PRY_PERSIST_S)
+    with backend:
+        assert end >= start, (start, end)
+        assert gripper.last_current_ma == pytest.approx(GRASP_MA)
 
 
 def test_a_plug_housing_between_the_fingers_is_not_a_prying_cable():

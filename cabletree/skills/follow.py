@@ -6,9 +6,9 @@ Each :meth:`FollowSkill.step` is one arm control cycle (the runner's rate, 125 H
    from the TCP pose, the measured y and the calibrated fixed-gripper pose) and the
    about-to-fall check;
 2. every grip period (60 Hz) integrate the grip controller's finger-opening velocity into the
-   width target; while the fingers stand open past the cable's diameter (a stiff cable tilted
-   between the pads, or an opening that left the cable) close them instead, with the full
-   current (:data:`PRY_MARGIN_M`);
+   width target; while the fingers have stood open past the cable's diameter for
+   :data:`PRY_PERSIST_S` (a stiff cable tilted between the pads, or an opening that left the
+   cable) close them instead, with the full current (:data:`PRY_MARGIN_M`);
 3. send the pose controller's TCP twist.
 
 The skill never reads the simulator's truth. It holds still (RUNNING) once it has travelled
@@ -82,6 +82,12 @@ see this: the tilted cable still rubs, so it keeps asking for less squeeze."""
 PRY_GAIN_PER_S = 5.0
 """Closing velocity of the width target per metre of opening past the pry margin, 1/s."""
 
+PRY_PERSIST_S = 0.1
+"""How long the fingers must stand open past the margin before the squeeze takes over. A
+plug's housing sliding in opens them through the same band for about 50 ms on its way to
+its own width; squeezing its leading edge at full current then turned the plug in the grip
+(traced on the headphone cable). A prying cable holds them open for seconds."""
+
 FALL_LIMITS = FallLimits(max_abs_y_m=0.004)
 """About to fall at |y| >= 4 mm: at 5 mm the emergency regrasp, which carries the cable back
 to the fixed gripper, lost the cable over the pad's edge on the way."""
@@ -116,6 +122,7 @@ class FollowSkill:
         self._width_target = 0.0
         self._latest: CableEstimate | None = None
         self._grasp_current_ma: float | None = None
+        self._pry_cycles = 0
         self._next_grip = 0.0
         self._last_t = 0.0
         self._last_x = 0.0
@@ -149,6 +156,7 @@ class FollowSkill:
         self._width_target = max(gripper.width() - START_SQUEEZE_M, gripper.limits.min_width_m)
         self._latest = None
         self._grasp_current_ma = gripper.last_current_ma
+        self._pry_cycles = 0
         now = self.backend.clock.now()
         self._next_grip = now
         self._last_t = now
@@ -282,7 +290,8 @@ class FollowSkill:
         u = self.grip.update(d, s)
         current = self._grasp_current_ma  # the grasp's current limit (None: keep the last)
         excess = self._pry_excess_m(gripper.width())
-        if excess > 0.0:
+        self._pry_cycles = self._pry_cycles + 1 if excess > 0.0 else 0
+        if self._pry_cycles > round(PRY_PERSIST_S * cfg.rate_hz):
             # the cable is lifting the fingers: close, with the full current, whatever the
             # friction loop asks
             u = min(u, -min(PRY_GAIN_PER_S * excess, cfg.max_speed_m_s))
