@@ -81,6 +81,15 @@ def test_a_cable_propping_the_fingers_open_is_squeezed_with_the_full_current():
         assert gripper.last_current_ma == pytest.approx(gripper.limits.max_current_ma)
 
 
+def test_on_a_cable_without_a_plug_the_squeeze_starts_at_once():
+    spec = load_cable("hdmi_rubber")
+    backend, gripper, start, end = _follow_for("hdmi_rubber", spec.diameter_m + 2e-3,
+                                               seconds=0.5 * PRY_PERSIST_S)
+    with backend:
+        assert end < start, (start, end)
+        assert gripper.last_current_ma == pytest.approx(gripper.limits.max_current_ma)
+
+
 @pytest.mark.parametrize("cable", ["hdmi_rubber", "usb_nylon"])
 def test_a_cable_lying_flat_leaves_the_friction_loop_in_charge(cable):
     spec = load_cable(cable)

@@ -6,9 +6,10 @@ Each :meth:`FollowSkill.step` is one arm control cycle (the runner's rate, 125 H
    from the TCP pose, the measured y and the calibrated fixed-gripper pose) and the
    about-to-fall check;
 2. every grip period (60 Hz) integrate the grip controller's finger-opening velocity into the
-   width target; while the fingers have stood open past the cable's diameter for
-   :data:`PRY_PERSIST_S` (a stiff cable tilted between the pads, or an opening that left the
-   cable) close them instead, with the full current (:data:`PRY_MARGIN_M`);
+   width target; while the fingers stand open past the cable's diameter (a stiff cable
+   tilted between the pads, or an opening that left the cable) close them instead, with the
+   full current (:data:`PRY_MARGIN_M`; on a cable with a plug only once this has lasted
+   :data:`PRY_PERSIST_S`);
 3. send the pose controller's TCP twist.
 
 The skill never reads the simulator's truth. It holds still (RUNNING) once it has travelled
@@ -83,10 +84,12 @@ PRY_GAIN_PER_S = 5.0
 """Closing velocity of the width target per metre of opening past the pry margin, 1/s."""
 
 PRY_PERSIST_S = 0.1
-"""How long the fingers must stand open past the margin before the squeeze takes over. A
-plug's housing sliding in opens them through the same band for about 50 ms on its way to
-its own width; squeezing its leading edge at full current then turned the plug in the grip
-(traced on the headphone cable). A prying cable holds them open for seconds."""
+"""On a cable with a plug, how long the fingers must stand open past the margin before the
+squeeze takes over. The housing sliding in opens them through the same band for about 50 ms
+on its way to its own width; squeezing its leading edge at full current then turned the plug
+in the grip (traced on the headphone cable). A prying cable holds them open far longer. On
+a cable without a plug the squeeze starts at once: waiting 0.1 s there lost two of the 35
+usb_nylon follows of ``bench all`` that the immediate squeeze finished."""
 
 FALL_LIMITS = FallLimits(max_abs_y_m=0.004)
 """About to fall at |y| >= 4 mm: at 5 mm the emergency regrasp, which carries the cable back
@@ -291,7 +294,9 @@ class FollowSkill:
         current = self._grasp_current_ma  # the grasp's current limit (None: keep the last)
         excess = self._pry_excess_m(gripper.width())
         self._pry_cycles = self._pry_cycles + 1 if excess > 0.0 else 0
-        if self._pry_cycles > round(PRY_PERSIST_S * cfg.rate_hz):
+        cable = self.context.config.cable
+        persist = round(PRY_PERSIST_S * cfg.rate_hz) if cable and cable.plug else 0
+        if self._pry_cycles > persist:
             # the cable is lifting the fingers: close, with the full current, whatever the
             # friction loop asks
             u = min(u, -min(PRY_GAIN_PER_S * excess, cfg.max_speed_m_s))
