@@ -78,6 +78,16 @@ class CableSpec:
         """Half the diameter."""
         return self.diameter_m / 2.0
 
+    def housing_opening_m(self, plug: PlugSpec | None = None) -> float:
+        """Finger opening halfway between the cable's and a plug housing's diameter: wider
+        means the fingers hold the housing.
+
+        Args:
+            plug: the plug (default: this cable's; a default :class:`PlugSpec` if it has none).
+        """
+        plug = plug or self.plug or PlugSpec()
+        return self.diameter_m + 0.5 * (plug.housing_diameter_m - self.diameter_m)
+
 
 PRESETS: dict[str, CableSpec] = {
     "usb_nylon": CableSpec("usb_nylon", 1.0, 0.0035, 0.025, 2e-4, 0.6),

@@ -126,6 +126,7 @@ class FollowSkill:
         self._latest: CableEstimate | None = None
         self._grasp_current_ma: float | None = None
         self._pry_cycles = 0
+        self._pry_persist_cycles = 0
         self._next_grip = 0.0
         self._last_t = 0.0
         self._last_x = 0.0
@@ -160,6 +161,9 @@ class FollowSkill:
         self._latest = None
         self._grasp_current_ma = gripper.last_current_ma
         self._pry_cycles = 0
+        cable = self.context.config.cable
+        self._pry_persist_cycles = (round(PRY_PERSIST_S * self.grip.config.rate_hz)
+                                    if cable is not None and cable.plug is not None else 0)
         now = self.backend.clock.now()
         self._next_grip = now
         self._last_t = now
@@ -294,9 +298,7 @@ class FollowSkill:
         current = self._grasp_current_ma  # the grasp's current limit (None: keep the last)
         excess = self._pry_excess_m(gripper.width())
         self._pry_cycles = self._pry_cycles + 1 if excess > 0.0 else 0
-        cable = self.context.config.cable
-        persist = round(PRY_PERSIST_S * cfg.rate_hz) if cable and cable.plug else 0
-        if self._pry_cycles > persist:
+        if self._pry_cycles > self._pry_persist_cycles:
             # the cable is lifting the fingers: close, with the full current, whatever the
             # friction loop asks
             u = min(u, -min(PRY_GAIN_PER_S * excess, cfg.max_speed_m_s))
@@ -312,8 +314,7 @@ class FollowSkill:
         cable = self.context.config.cable
         if cable is None:
             return 0.0
-        if cable.plug is not None and width_m > 0.5 * (cable.diameter_m
-                                                       + cable.plug.housing_diameter_m):
+        if cable.plug is not None and width_m > cable.housing_opening_m():
             return 0.0
         return max(width_m - cable.diameter_m - PRY_MARGIN_M, 0.0)
 

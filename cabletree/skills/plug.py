@@ -166,9 +166,7 @@ class PlugSkill:
         backend = self.context.backend
         if cable is None or backend is None:
             return True
-        plug = _plug(self.context)
-        threshold = cable.diameter_m + 0.5 * (plug.housing_diameter_m - cable.diameter_m)
-        return backend.moving_gripper.width() >= threshold
+        return backend.moving_gripper.width() >= cable.housing_opening_m(_plug(self.context))
 
     def plug_felt(self, min_width_m: float | None = None) -> bool:
         """True once the plug has been felt and the housing slid into the pad.
