@@ -40,7 +40,12 @@ from cabletree.control.model import (
     design_lqr,
     fit_linear_model,
 )
-from cabletree.control.pose import PoseController, alpha_from_measurements, phi_from_velocity
+from cabletree.control.pose import (
+    PoseController,
+    alpha_from_measurements,
+    cable_theta,
+    phi_from_velocity,
+)
 from cabletree.errors import ConfigError, Location
 from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER
 from cabletree.types import CableEstimate, Pose, TactileFrame
@@ -174,7 +179,7 @@ def follow_stroke(
                 last = replace(last, valid=False)
             good = bool(last.valid and last.quality >= 0.5)
             if last.valid:
-                state = np.array([last.y, last.theta,
+                state = np.array([last.y, cable_theta(tcp, last.theta, fixed),
                                   alpha_from_measurements(tcp, last.y, fixed)])
             out.stamp_s.append(frame.stamp_s)
             out.state.append(state.tolist())

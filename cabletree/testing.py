@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import py_trees
 import pytest
+from scipy.spatial.transform import Rotation
 
 from cabletree.backends.base import (
     Arm,
@@ -112,6 +113,9 @@ class _KinematicArm(Arm):
             self.twist = np.zeros(6)
         p = self.pose.to_array()
         p[:3] += self.twist[:3] * dt
+        if np.any(self.twist[3:]):
+            p[3:] = (Rotation.from_rotvec(self.twist[3:] * dt)
+                     * Rotation.from_rotvec(p[3:])).as_rotvec()
         self.pose = Pose.from_array(p)
 
 

@@ -13,6 +13,7 @@ from cabletree.control.pose import (
     PController,
     PoseController,
     alpha_from_measurements,
+    cable_theta,
     make_pose_controller,
     phi_from_velocity,
     pulling_velocity,
@@ -102,6 +103,19 @@ def test_alpha_from_tcp_pose_and_measured_y():
     # A fixed gripper yawed by 0.1 rad measures alpha from its own axis.
     fixed_yawed = Pose(0.0, 0.0, 0.3, 0.0, 0.0, 0.1)
     assert alpha_from_measurements(Pose(0.3, 0.0, 0.3), 0.0, fixed_yawed) == pytest.approx(-0.1)
+
+
+def test_cable_theta_is_measured_against_the_fixed_gripper_axis():
+    # the gripper along the fixed gripper's axis: the measured angle itself
+    assert cable_theta(Pose(0.3, 0.0, 0.3), 0.07, FIXED) == 0.07
+    # a gripper turned by -0.07 rad about the vertical holds a cable measured at +0.07 rad
+    # along the fixed gripper's axis
+    turned = Pose(0.3, 0.0, 0.3, 0.0, 0.0, -0.07)
+    assert cable_theta(turned, 0.07, FIXED) == pytest.approx(0.0, abs=1e-12)
+    assert cable_theta(turned, 0.0, FIXED) == pytest.approx(-0.07)
+    # a turned fixed gripper: its own axis is the reference
+    fixed_yawed = Pose(0.0, 0.0, 0.3, 0.0, 0.0, 0.1)
+    assert cable_theta(Pose(0.3, 0.0, 0.3), 0.02, fixed_yawed) == pytest.approx(-0.08)
 
 
 def test_make_pose_controller_by_name():

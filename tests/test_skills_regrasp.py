@@ -1,4 +1,5 @@
-"""RegraspSkill's re-centring on the kinematic robot, fed scripted tactile estimates.
+"""RegraspSkill's re-centring and straightening on the kinematic robot, fed scripted
+tactile estimates.
 
 The moving sensor's reading is scripted against the finger opening: the cable lies at one
 offset while gripped and springs to another once the fingers open (it still rests on the
@@ -7,11 +8,16 @@ lower pad, so the sensor sees it).
 
 from __future__ import annotations
 
+import math
+
+from scipy.spatial.transform import Rotation
+
 from cabletree.backends.base import Rate
 from cabletree.cables import load_cable
+from cabletree.control.pose import cable_theta
 from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
 from cabletree.testing import KinematicBackend
-from cabletree.types import CableEstimate
+from cabletree.types import CableEstimate, Pose
 
 
 class SpringingCable:
@@ -73,3 +79,79 @@ def test_the_move_across_uses_where_the_released_cable_settled():
         moved = backend.arm.tcp_pose().y - reader.tcp_y_at_release
         assert abs(moved - 0.005) < 3e-4, moved
         assert abs(reader.latest.y) < 3e-4
+
+
+class TurnedCable:
+    """The moving reader: a centred cable at ``theta`` to the sensor X axis. The held cable
+    turns with the gripper, so the reading does not change while it is carried."""
+
+    def __init__(self, theta_rad: float):
+        self.theta_rad = theta_rad
+        self.latest = CableEstimate()
+        self.invalid_run = 0
+
+    def poll(self) -> CableEstimate:
+        self.latest = CableEstimate(y=0.0, theta=self.theta_rad, quality=1.0, valid=True,
+                                    width=0.0035, contact_area=2e-5, friction_d=1e-4)
+        return self.latest
+
+    def reset(self) -> None:
+        self.latest = CableEstimate()
+
+
+def _regrasp_turned(theta_deg: float, start_yaw_deg: float = 0.0,
+                    ) -> tuple[KinematicBackend, RobotContext, float]:
+    """Regrasp a cable measured at ``theta_deg`` by a gripper turned ``start_yaw_deg`` about
+    the vertical; return the robot, its context and the TCP's turn afterwards, degrees."""
+    spec = load_cable("usb_nylon")
+    start = Pose(0.3, 0.0, 0.3, 0.0, 0.0, math.radians(start_yaw_deg))
+    backend = KinematicBackend(spec, start_pose=start)
+    ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
+    reader = TurnedCable(math.radians(theta_deg))
+    ctx._skills["tactile.moving"] = reader
+    reader.poll()
+    regrasp = ctx.skill("regrasp")
+    rate = Rate(backend.clock, ctx.config.control_rate_hz)
+    regrasp.start("emergency")
+    status = SkillStatus.RUNNING
+    for _ in range(5000):
+        status = regrasp.step()
+        if status != SkillStatus.RUNNING:
+            break
+        rate.sleep()
+    assert status == SkillStatus.SUCCESS, regrasp.message
+    pose = backend.arm.tcp_pose()
+    yaw = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz]).as_euler("ZXY", degrees=True)[0]
+    return backend, ctx, float(yaw)
+
+
+def test_the_return_turns_a_turned_cable_onto_the_fixed_gripper_axis():
+    backend, _, yaw = _regrasp_turned(5.0)
+    assert abs(yaw + 5.0) < 0.6, yaw  # the cable it carried now runs along the fixed axis
+    # the gripper stays turned; the pose state measures theta against the fixed gripper
+    fixed = backend.landmarks()["fixed_gripper"]
+    theta = cable_theta(backend.arm.tcp_pose(), math.radians(5.0), fixed)
+    assert abs(math.degrees(theta)) < 0.6, math.degrees(theta)
+    backend.close()
+
+
+def test_a_nearly_straight_cable_is_not_turned_and_a_large_turn_is_bounded():
+    backend, _, yaw = _regrasp_turned(0.5)
+    assert abs(yaw) < 1e-6, yaw
+    backend.close()
+    backend, ctx, yaw = _regrasp_turned(45.0)
+    limit = math.degrees(ctx.skill("regrasp").config.max_straighten_rad)
+    assert abs(yaw + limit) < 0.6, yaw
+    backend.close()
+
+
+def test_the_gripper_turns_no_further_than_its_bound_when_already_turned():
+    # turned to the bound by an earlier regrasp, the curled cable is back at 10 deg on the
+    # pad: the gripper stays at the bound instead of turning further
+    backend, _, yaw = _regrasp_turned(10.0, start_yaw_deg=-6.0)
+    assert abs(yaw + 6.0) < 0.1, yaw
+    backend.close()
+    # a cable turned the other way brings the gripper back toward the axis
+    backend, _, yaw = _regrasp_turned(-3.0, start_yaw_deg=-6.0)
+    assert abs(yaw - 3.0) < 0.6, yaw
+    backend.close()

@@ -117,6 +117,33 @@ def test_regrasp_hands_the_cable_to_the_fixed_gripper_and_grips_again():
         assert "stuck at the workspace bound" in follow.message
 
 
+def test_a_turn_of_the_simulated_arm_arrives_without_overshooting():
+    """The motion skill brakes a rotation as it brakes a translation (a proportional turn
+    under the arm's acceleration limit swung past a 5 deg target by another 5 deg)."""
+    backend, ctx = _context("usb_nylon", seed=2)
+    with backend:
+        motion = ctx.skill("motion")
+        start = backend.arm.tcp_pose()
+        target = Rotation.from_rotvec([0.0, 0.0, math.radians(-5.0)]) * Rotation.from_rotvec(
+            [start.rx, start.ry, start.rz])
+        motion.start_move(Pose(start.x, start.y, start.z, *target.as_rotvec()),
+                          keep_orientation=False)
+        rate = Rate(backend.clock, 125.0)
+        worst, status = 0.0, SkillStatus.RUNNING
+        for n in range(400):
+            if status == SkillStatus.RUNNING:
+                status = motion.step()
+            elif n > 300:
+                break
+            rate.sleep()
+            pose = backend.arm.tcp_pose()
+            off = (target.inv() * Rotation.from_rotvec([pose.rx, pose.ry, pose.rz])).as_rotvec()
+            if off[2] < 0:  # beyond the target, turning clockwise
+                worst = max(worst, -off[2])
+        assert status == SkillStatus.SUCCESS, motion.message
+        assert math.degrees(worst) < 0.5, math.degrees(worst)
+
+
 @pytest.mark.slow
 def test_headphone_demo_follows_to_the_plug_and_seats_it():
     """End to end (minutes): the shipped headphone tree on the sim, judged by the sim's truth."""

@@ -46,6 +46,7 @@ __all__ = [
     "PoseController",
     "alpha_from_measurements",
     "cable_point_world",
+    "cable_theta",
     "make_pose_controller",
     "phi_from_velocity",
     "pulling_velocity",
@@ -122,6 +123,35 @@ def alpha_from_measurements(tcp_pose: Pose, y_m: float, fixed_gripper: Pose) -> 
     axis = Rotation.from_rotvec([fixed_gripper.rx, fixed_gripper.ry, fixed_gripper.rz]).apply(
         [1.0, 0.0, 0.0])
     return wrap_angle(math.atan2(chord[1], chord[0]) - math.atan2(axis[1], axis[0]))
+
+
+def _yaw(rotvec: tuple[float, float, float] | list[float], direction: list[float]) -> float:
+    v = Rotation.from_rotvec(rotvec).apply(direction)
+    return math.atan2(v[1], v[0])
+
+
+def cable_theta(tcp_pose: Pose, measured_rad: float, fixed_gripper: Pose) -> float:
+    """The pose state's theta: the cable's angle at the moving pad against the fixed
+    gripper's axis (docs/frames.md), from the angle measured against the sensor X axis.
+
+    The paper's gripper never turns, so there the two are the same; a regrasp may leave the
+    moving gripper turned about the vertical (:class:`cabletree.skills.regrasp.RegraspSkill`),
+    and the learned model is about the cable's direction against the pull, not against the
+    pad.
+
+    Args:
+        tcp_pose: the moving gripper's TCP pose (sensor X along the TCP's X axis).
+        measured_rad: the measured angle to the sensor X axis, radians.
+        fixed_gripper: calibrated pose of the fixed gripper's pad centre.
+
+    Returns:
+        theta in ``[-pi, pi)``, radians; ``measured_rad`` itself while the TCP's X axis lies along
+        the fixed gripper's.
+    """
+    offset = wrap_angle(_yaw([tcp_pose.rx, tcp_pose.ry, tcp_pose.rz], [1.0, 0.0, 0.0])
+                        - _yaw([fixed_gripper.rx, fixed_gripper.ry, fixed_gripper.rz],
+                               [1.0, 0.0, 0.0]))
+    return wrap_angle(measured_rad + offset) if offset != 0.0 else float(measured_rad)
 
 
 def _planar_twist(vx: float, vy: float) -> np.ndarray:

@@ -3,8 +3,9 @@
 Each :meth:`FollowSkill.step` is one arm control cycle (the runner's rate, 125 Hz):
 
 1. poll the moving sensor; on a new frame update the state ``x = [y, theta, alpha]`` (alpha
-   from the TCP pose, the measured y and the calibrated fixed-gripper pose) and the
-   about-to-fall check;
+   from the TCP pose, the measured y and the calibrated fixed-gripper pose; theta against
+   the fixed gripper's axis, which is the measured theta unless a regrasp left the gripper
+   turned) and the about-to-fall check (on the measured theta);
 2. every grip period (60 Hz) integrate the grip controller's finger-opening velocity into the
    width target; while the fingers stand open past the cable's diameter (a stiff cable
    tilted between the pads, or an opening that left the cable) close them instead, with the
@@ -33,6 +34,7 @@ from cabletree.control.pose import (
     LQRController,
     PoseController,
     alpha_from_measurements,
+    cable_theta,
     make_pose_controller,
 )
 from cabletree.skills.context import SkillStatus, register_skill
@@ -252,7 +254,8 @@ class FollowSkill:
             self._latest = est
             if est.valid:
                 alpha = alpha_from_measurements(tcp, est.y, self.fixed_pose)
-                self.state = np.array([est.y, est.theta, alpha])
+                theta = cable_theta(tcp, est.theta, self.fixed_pose)
+                self.state = np.array([est.y, theta, alpha])
             self._about = self.fall.update(est)
             self.reader.plug.update(est)
             if self.reader.invalid_run >= LOST_FRAMES:

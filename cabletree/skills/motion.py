@@ -123,7 +123,16 @@ class MotionSkill:
         speed = min(self._speed_m_s, math.sqrt(2.0 * accel * distance),
                     distance / (2 * self.period_s))
         linear = error / distance * speed if distance > 0 else np.zeros(3)
-        angular = rot_error / (4 * self.period_s) if not self._keep_orientation else np.zeros(3)
+        angular = np.zeros(3)
+        angle = float(np.linalg.norm(rot_error))
+        if angle > 0:
+            # the same braking profile for the rotation (a plain proportional turn overshot
+            # under the arm's angular acceleration limit and swung the held cable)
+            limits = self.arm.limits
+            rate = min(limits.max_angular_speed_rad_s,
+                       math.sqrt(2.0 * limits.max_angular_accel_rad_s2 * angle),
+                       angle / (2 * self.period_s))
+            angular = rot_error / angle * rate
         self.arm.set_tcp_velocity(np.concatenate([linear, angular]), 2 * self.period_s)
         return SkillStatus.RUNNING
 

@@ -6,7 +6,13 @@ is about to fall (``kind="emergency"``). One step per control cycle through thes
 1. ``hold``: the moving gripper squeezes the cable firmly (it must not slide now);
 2. ``open fixed``: the fixed gripper lets go of the cable's earlier part;
 3. ``return``: the moving gripper carries its part of the cable back beside the fixed
-   gripper, placing the cable (by its measured offset y) on the fixed gripper's pad centre;
+   gripper, placing the cable (by its measured offset y) on the fixed gripper's pad centre,
+   and turns about the vertical by the cable's measured angle theta so that the cable it
+   holds runs along the fixed gripper's axis (otherwise the fixed jaws pinch it turned, and
+   the turn outlives the regrasp: pulled along the fixed gripper's axis, a cable leaving it
+   at theta slides across the pad by theta times the distance pulled; traced in ``bench
+   faults``, 4 mm within 35 mm). The gripper stays turned while following: the pose state
+   takes theta against the fixed gripper's axis (:func:`cabletree.control.pose.cable_theta`);
 4. ``close fixed``: the fixed gripper pinches the cable there;
 5. ``sense``: once the dangling part has calmed, the moving sensor measures where the cable
    lies in the moving pad (carrying the cable never re-centres it: friction drags it along);
@@ -35,7 +41,9 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from cabletree.control.pose import cable_theta
 from cabletree.skills.context import SkillStatus, register_skill
 from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER, MAX_PLAUSIBLE_Y_M
 from cabletree.types import Pose
@@ -76,6 +84,14 @@ class RegraspConfig:
             settles before the move across (traced in lost runs of ``bench faults``: a
             released cable sprang from 3.5 to 6.9 mm off centre, and the move by the reading
             taken before the release left it there).
+        straighten_above_rad: the return turns the gripper only when the cable it holds
+            lies further than this from the fixed gripper's axis.
+        max_straighten_rad: the gripper never stands turned further than this from the
+            fixed gripper's axis (a curled cable comes back to its own angle after the
+            regrasp, so each regrasp found it turned further on the pad and turned the
+            gripper further: -8, -14, -25, -29 deg in one traced run; with 20 deg, a cable
+            straightened by 11 deg sprang to 24 deg on the pad when the fingers opened to
+            re-centre it, and was lost: ``bench faults``, 10 % drops, seed 865835247).
         min_gain_m: a further round only if the last one brought the cable at least this
             much nearer the pad centre (near the cable's end the opened fingers dragged the
             short, light remainder along and turned it: each round left it further off, and
@@ -95,6 +111,8 @@ class RegraspConfig:
     max_recentre_rounds = 3
     min_gain_m = 0.0003
     resettle_s = 0.15
+    straighten_above_rad = math.radians(1.0)
+    max_straighten_rad = math.radians(6.0)
 
 
 class RegraspSkill:
@@ -155,16 +173,22 @@ class RegraspSkill:
         self.follow.stop()
         cfg = self.config
         diameter = self.context.config.cable.diameter_m if self.context.config.cable else 0.004
-        moving_y = self.follow.reader.latest.y if self.follow.reader.latest.valid else 0.0
+        latest = self.follow.reader.latest
+        moving_y = latest.y if latest.valid else 0.0
         tcp = self.backend.arm.tcp_pose()
+        turn = self._straightening_turn(tcp, latest.theta) if latest.valid else 0.0
+        hand = (Rotation.from_rotvec([0.0, 0.0, turn])
+                * Rotation.from_rotvec([tcp.rx, tcp.ry, tcp.rz])).as_rotvec()
         back = Pose(self.fixed_pose.x + cfg.return_offset_m, self.fixed_pose.y - moving_y,
-                    tcp.z, tcp.rx, tcp.ry, tcp.rz)
+                    tcp.z, *hand)
         self._phases = [
             ("hold", lambda: self.moving.start_grasp(cfg.hold_current_ma, settle_s=cfg.settle_s),
              self.moving.step),
             ("open fixed", lambda: self.fixed.start_open(settle_s=0.05), self.fixed.step),
             ("return", lambda: self.motion.start_move(back, speed_m_s=cfg.move_speed_m_s,
-                                                      timeout_s=15.0), self.motion.step),
+                                                      timeout_s=15.0,
+                                                      keep_orientation=turn == 0.0),
+             self.motion.step),
             ("close fixed", lambda: self.fixed.start_grasp(cfg.fixed_current_ma,
                                                            settle_s=cfg.settle_s),
              self.fixed.step),
@@ -299,6 +323,30 @@ class RegraspSkill:
         tcp = self.backend.arm.tcp_pose()
         target = Pose(tcp.x, tcp.y + self._moving_y, tcp.z, tcp.rx, tcp.ry, tcp.rz)
         self.motion.start_move(target, speed_m_s=0.01, tolerance_m=1e-4, timeout_s=5.0)
+
+    def _straightening_turn(self, tcp: Pose, theta_rad: float) -> float:
+        """The turn about the vertical (radians, counter-clockwise seen from above) that
+        brings a cable held at ``theta_rad`` to the moving sensor's X axis onto the fixed
+        gripper's axis, as far as the gripper may turn; 0 below ``straighten_above_rad``.
+
+        Args:
+            tcp: the moving gripper's TCP pose.
+            theta_rad: the measured cable angle.
+
+        Returns:
+            The turn, leaving the gripper at most ``max_straighten_rad`` from the fixed
+            gripper's axis.
+        """
+        cfg = self.config
+        if not math.isfinite(theta_rad):
+            return 0.0
+        world = cable_theta(tcp, theta_rad, self.fixed_pose)  # the cable against the axis
+        if abs(world) <= cfg.straighten_above_rad:
+            return 0.0
+        turned = world - theta_rad  # the gripper's own angle to the fixed gripper's axis
+        # held along the axis the cable would lie at -theta_rad to the turned gripper
+        after = float(np.clip(-theta_rad, -cfg.max_straighten_rad, cfg.max_straighten_rad))
+        return after - turned
 
 
 register_skill("regrasp", RegraspSkill)
