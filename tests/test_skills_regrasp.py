@@ -99,7 +99,7 @@ class TurnedCable:
         self.latest = CableEstimate()
 
 
-def _regrasp_turned(theta_deg: float, start_yaw_deg: float = 0.0,
+def _regrasp_turned(theta_deg: float, start_yaw_deg: float = 0.0, kind: str = "emergency",
                     ) -> tuple[KinematicBackend, RobotContext, float]:
     """Regrasp a cable measured at ``theta_deg`` by a gripper turned ``start_yaw_deg`` about
     the vertical; return the robot, its context and the TCP's turn afterwards, degrees."""
@@ -112,7 +112,7 @@ def _regrasp_turned(theta_deg: float, start_yaw_deg: float = 0.0,
     reader.poll()
     regrasp = ctx.skill("regrasp")
     rate = Rate(backend.clock, ctx.config.control_rate_hz)
-    regrasp.start("emergency")
+    regrasp.start(kind)
     status = SkillStatus.RUNNING
     for _ in range(5000):
         status = regrasp.step()
@@ -132,6 +132,12 @@ def test_the_return_turns_a_turned_cable_onto_the_fixed_gripper_axis():
     fixed = backend.landmarks()["fixed_gripper"]
     theta = cable_theta(backend.arm.tcp_pose(), math.radians(5.0), fixed)
     assert abs(math.degrees(theta)) < 0.6, math.degrees(theta)
+    backend.close()
+
+
+def test_a_regular_regrasp_does_not_turn_the_gripper():
+    backend, _, yaw = _regrasp_turned(5.0, kind="regular")
+    assert abs(yaw) < 1e-6, yaw
     backend.close()
 
 

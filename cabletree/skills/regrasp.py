@@ -6,13 +6,15 @@ is about to fall (``kind="emergency"``). One step per control cycle through thes
 1. ``hold``: the moving gripper squeezes the cable firmly (it must not slide now);
 2. ``open fixed``: the fixed gripper lets go of the cable's earlier part;
 3. ``return``: the moving gripper carries its part of the cable back beside the fixed
-   gripper, placing the cable (by its measured offset y) on the fixed gripper's pad centre,
-   and turns about the vertical by the cable's measured angle theta so that the cable it
-   holds runs along the fixed gripper's axis (otherwise the fixed jaws pinch it turned, and
-   the turn outlives the regrasp: pulled along the fixed gripper's axis, a cable leaving it
-   at theta slides across the pad by theta times the distance pulled; traced in ``bench
-   faults``, 4 mm within 35 mm). The gripper stays turned while following: the pose state
-   takes theta against the fixed gripper's axis (:func:`cabletree.control.pose.cable_theta`);
+   gripper, placing the cable (by its measured offset y) on the fixed gripper's pad centre;
+   in an emergency regrasp it also turns about the vertical by the cable's measured angle
+   theta (at most 6 deg from the fixed gripper's axis) so that the cable it holds runs
+   along the fixed gripper's axis. Otherwise the fixed jaws pinch it turned and the turn
+   outlives the regrasp: pulled along the axis, a cable leaving it at theta slides across
+   the pad by about theta times the distance pulled (traced in ``bench faults``: 4 mm
+   within 35 mm, four emergency regrasps in a row). The gripper stays turned while
+   following; the pose state takes theta against the fixed gripper's axis
+   (:func:`cabletree.control.pose.cable_theta`);
 4. ``close fixed``: the fixed gripper pinches the cable there;
 5. ``sense``: once the dangling part has calmed, the moving sensor measures where the cable
    lies in the moving pad (carrying the cable never re-centres it: friction drags it along);
@@ -84,6 +86,14 @@ class RegraspConfig:
             settles before the move across (traced in lost runs of ``bench faults``: a
             released cable sprang from 3.5 to 6.9 mm off centre, and the move by the reading
             taken before the release left it there).
+        straighten_kinds: the regrasps whose return turns the gripper (measured with
+            ``cabletree bench``, 5 trials a case, against no turn: emergency regrasps only
+            kept image noise sigma 10 at 1.00 (0.86) and hdmi_rubber at 0.40 (0.30), and
+            lost one usb_rubber trial (0.89 against 0.975); turning on regular regrasps
+            too lost one LQR usb_nylon trial of the controllers suite and two usb_rubber
+            ones (0.80): a cable with a stored curl comes back to its own angle within a
+            few centimetres, and held straight against it, it sprang out when the fingers
+            opened to re-centre it).
         straighten_above_rad: the return turns the gripper only when the cable it holds
             lies further than this from the fixed gripper's axis.
         max_straighten_rad: the gripper never stands turned further than this from the
@@ -113,6 +123,7 @@ class RegraspConfig:
     resettle_s = 0.15
     straighten_above_rad = math.radians(1.0)
     max_straighten_rad = math.radians(6.0)
+    straighten_kinds: tuple[str, ...] = ("emergency",)
 
 
 class RegraspSkill:
@@ -176,7 +187,8 @@ class RegraspSkill:
         latest = self.follow.reader.latest
         moving_y = latest.y if latest.valid else 0.0
         tcp = self.backend.arm.tcp_pose()
-        turn = self._straightening_turn(tcp, latest.theta) if latest.valid else 0.0
+        turn = (self._straightening_turn(tcp, latest.theta)
+                if latest.valid and kind in cfg.straighten_kinds else 0.0)
         hand = (Rotation.from_rotvec([0.0, 0.0, turn])
                 * Rotation.from_rotvec([tcp.rx, tcp.ry, tcp.rz])).as_rotvec()
         back = Pose(self.fixed_pose.x + cfg.return_offset_m, self.fixed_pose.y - moving_y,
