@@ -143,6 +143,13 @@ class TestMotionOnAHealthyArm:
         t0 = time.monotonic()
         healthy_arm.move_to(target, speed_m_s=0.2, accel_m_s2=1.0)
         took = time.monotonic() - t0
+        # the pose streams separately from the move's progress: on a loaded machine the last
+        # packet read may still be one from before the arrival (the arm checks 1 mm)
+        assert np.allclose(healthy_arm.tcp_pose().position, target.position, atol=1e-3)
+        deadline = time.monotonic() + 0.5
+        while (not np.allclose(healthy_arm.tcp_pose().to_array(), target.to_array(), atol=1e-6)
+               and time.monotonic() < deadline):
+            time.sleep(0.01)
         assert np.allclose(healthy_arm.tcp_pose().to_array(), target.to_array(), atol=1e-6)
         dist = float(np.linalg.norm(target.position - np.array(START_POSE[:3])))
         assert took >= 0.8 * dist / 0.2  # blocking: it took the travel time
