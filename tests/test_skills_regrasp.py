@@ -16,14 +16,16 @@ from cabletree.backends.base import Rate
 from cabletree.cables import load_cable
 from cabletree.control.pose import cable_theta
 from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
+from cabletree.skills.regrasp import RegraspConfig
 from cabletree.testing import KinematicBackend
 from cabletree.types import CableEstimate, Pose
 
 
 class SpringingCable:
     """The moving reader: ``gripped_y`` with the fingers on the cable, ``released_y`` once
-    they opened more than 1 mm beyond it; after the move across, the cable lies at the pad
-    centre less the part of the move that dragged it along (none here)."""
+    they opened more than half the regrasp's release width beyond it; after the move
+    across, the cable lies at the pad centre less the part of the move that dragged it
+    along (none here)."""
 
     def __init__(self, backend: KinematicBackend, gripped_y: float, released_y: float):
         self.backend = backend
@@ -34,7 +36,7 @@ class SpringingCable:
     def _y(self) -> float:
         width = self.backend.moving_gripper.width()
         tcp_y = self.backend.arm.tcp_pose().y
-        if width > self.backend.cable.diameter_m + 1e-3:
+        if width > self.backend.cable.diameter_m + RegraspConfig.release_width_m / 2:
             if self.tcp_y_at_release is None:
                 self.tcp_y_at_release = tcp_y
             # the cable stays where it sprang to while the pad moves under it
