@@ -23,6 +23,8 @@ Fixtures:
   onto a held object) for fast tests of tree logic.
 - ``load_tree``: build a tree from YAML text or a file.
 
+:func:`run_skill` steps one skill at the control rate until it ends or a time budget runs out.
+
 The blackboard is cleared before and after every test that uses ``load_tree``.
 """
 
@@ -43,12 +45,13 @@ from cabletree.backends.base import (
     Backend,
     Clock,
     Gripper,
+    Rate,
     SafetyLimits,
     TactileSensor,
 )
 from cabletree.cables import CableSpec, load_cable
 from cabletree.errors import BackendError
-from cabletree.skills.context import RobotContext, RunConfig
+from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
 from cabletree.types import Pose, SensorGeometry, TactileFrame
 
 __all__ = [
@@ -58,6 +61,7 @@ __all__ = [
     "kinematic_backend",
     "kinematic_context",
     "load_tree",
+    "run_skill",
     "sim_backend",
     "sim_context",
 ]
@@ -237,6 +241,33 @@ class KinematicBackend(Backend):
 
     def close(self) -> None:
         self.closed = True
+
+
+def run_skill(backend: Backend, skill, max_s: float, rate_hz: float = 125.0,
+              on_step: Callable[[], None] | None = None) -> SkillStatus:
+    """Step ``skill`` once per control cycle until it ends or ``max_s`` of backend time pass.
+
+    Args:
+        backend: the robot whose clock paces the cycles.
+        skill: anything with ``step() -> SkillStatus``.
+        max_s: time budget on the backend clock, seconds.
+        rate_hz: control rate.
+        on_step: called after every step (e.g. to record the skill's phase).
+
+    Returns:
+        The last status: RUNNING if the budget ran out.
+    """
+    rate = Rate(backend.clock, rate_hz)
+    t0 = backend.clock.now()
+    status = SkillStatus.RUNNING
+    while backend.clock.now() - t0 < max_s:
+        status = skill.step()
+        if on_step is not None:
+            on_step()
+        if status != SkillStatus.RUNNING:
+            return status
+        rate.sleep()
+    return status
 
 
 # ----------------------------------------------------------------------------- fixtures

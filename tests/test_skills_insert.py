@@ -11,11 +11,10 @@ from collections.abc import Callable
 
 import pytest
 
-from cabletree.backends.base import Rate
 from cabletree.cables import load_cable
 from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
 from cabletree.skills.plug import HOVER_M, SEAT_FEEL_M, SEAT_TOLERANCE_M, InsertSkill
-from cabletree.testing import KinematicBackend
+from cabletree.testing import KinematicBackend, run_skill
 from cabletree.types import CableEstimate, Pose
 
 
@@ -44,15 +43,9 @@ def push(load: Callable[[float], float], depth_m: float = 0.015) -> tuple[SkillS
         # the context's skill cache: the insert skill then takes this as its sensor reader
         ctx._skills["tactile.moving"] = ScriptedReader(backend, load)
         skill = InsertSkill(ctx)
-        rate = Rate(backend.clock, ctx.config.control_rate_hz)
         skill.start(Pose(0.5, 0.0, 0.1), depth_m=depth_m, speed_m_s=0.005, search=False,
                     centring=False)
-        status = SkillStatus.RUNNING
-        for _ in range(20000):
-            status = skill.step()
-            if status != SkillStatus.RUNNING:
-                break
-            rate.sleep()
+        status = run_skill(backend, skill, 160.0, ctx.config.control_rate_hz)
         return status, skill.message, skill._descended()
 
 

@@ -12,12 +12,11 @@ import math
 
 from scipy.spatial.transform import Rotation
 
-from cabletree.backends.base import Rate
 from cabletree.cables import load_cable
 from cabletree.control.pose import cable_theta
 from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
 from cabletree.skills.regrasp import RegraspConfig
-from cabletree.testing import KinematicBackend
+from cabletree.testing import KinematicBackend, run_skill
 from cabletree.types import CableEstimate, Pose
 
 
@@ -61,17 +60,14 @@ def test_the_move_across_uses_where_the_released_cable_settled():
         reader = SpringingCable(backend, gripped_y=0.003, released_y=0.005)
         ctx._skills["tactile.moving"] = reader  # the skills take this as the moving reader
         regrasp = ctx.skill("regrasp")
-        rate = Rate(backend.clock, ctx.config.control_rate_hz)
         phases = []
-        regrasp.start("emergency")
-        status = SkillStatus.RUNNING
-        for _ in range(5000):
-            status = regrasp.step()
+
+        def note_phase() -> None:
             if regrasp._phase_name not in phases[-1:]:
                 phases.append(regrasp._phase_name)
-            if status != SkillStatus.RUNNING:
-                break
-            rate.sleep()
+
+        regrasp.start("emergency")
+        status = run_skill(backend, regrasp, 40.0, ctx.config.control_rate_hz, note_phase)
         assert status == SkillStatus.SUCCESS, regrasp.message
         assert "resettle" in phases and phases.index("resettle") < phases.index("re-centre")
         assert phases.count("re-centre") == 1, phases  # one move was enough
@@ -113,14 +109,8 @@ def _regrasp_turned(theta_deg: float, start_yaw_deg: float = 0.0, kind: str = "e
     ctx._skills["tactile.moving"] = reader
     reader.poll()
     regrasp = ctx.skill("regrasp")
-    rate = Rate(backend.clock, ctx.config.control_rate_hz)
     regrasp.start(kind)
-    status = SkillStatus.RUNNING
-    for _ in range(5000):
-        status = regrasp.step()
-        if status != SkillStatus.RUNNING:
-            break
-        rate.sleep()
+    status = run_skill(backend, regrasp, 40.0, ctx.config.control_rate_hz)
     assert status == SkillStatus.SUCCESS, regrasp.message
     pose = backend.arm.tcp_pose()
     yaw = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz]).as_euler("ZXY", degrees=True)[0]

@@ -14,6 +14,7 @@ from cabletree.backends.base import Rate
 from cabletree.cables import load_cable
 from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
 from cabletree.skills.plug import HOVER_M, tip_target
+from cabletree.testing import run_skill
 from cabletree.types import Pose
 
 SKILLS = Path(__file__).resolve().parent.parent / "cabletree" / "skills"
@@ -51,27 +52,16 @@ def _context(cable: str, seed: int, controller: str = "p"):
     return backend, RobotContext(backend, RunConfig(controller=controller, cable=spec, seed=seed))
 
 
-def _run(backend, skill, max_s: float) -> SkillStatus:
-    rate = Rate(backend.clock, 125.0)
-    t0 = backend.clock.now()
-    while backend.clock.now() - t0 < max_s:
-        status = skill.step()
-        if status != SkillStatus.RUNNING:
-            return status
-        rate.sleep()
-    return SkillStatus.RUNNING
-
-
 def test_follow_slides_along_the_cable_on_perception_alone():
     backend, ctx = _context("usb_nylon", seed=2)
     with backend:
         grasp = ctx.skill("gripper.moving")
         grasp.start_grasp(300.0)
-        assert _run(backend, grasp, 2.0) == SkillStatus.SUCCESS
+        assert run_skill(backend, grasp, 2.0) == SkillStatus.SUCCESS
         follow = ctx.skill("follow")
         follow.start(speed_m_s=0.025)
         x0 = backend.arm.tcp_pose().x
-        assert _run(backend, follow, 3.0) == SkillStatus.RUNNING
+        assert run_skill(backend, follow, 3.0) == SkillStatus.RUNNING
         travelled = backend.arm.tcp_pose().x - x0
         assert 0.05 < travelled < 0.08  # ~3 s at 0.025 m/s after the ramp
         assert ctx.stats.follow_distance_m == pytest.approx(travelled, abs=2e-3)
@@ -87,15 +77,15 @@ def test_regrasp_hands_the_cable_to_the_fixed_gripper_and_grips_again():
     with backend:
         grasp = ctx.skill("gripper.moving")
         grasp.start_grasp(300.0)
-        assert _run(backend, grasp, 2.0) == SkillStatus.SUCCESS
+        assert run_skill(backend, grasp, 2.0) == SkillStatus.SUCCESS
         follow = ctx.skill("follow")
         follow.start(speed_m_s=0.025)
-        _run(backend, follow, 3.0)
+        run_skill(backend, follow, 3.0)
         assert backend.truth.held()
         slid_before = backend.truth.followed_length_m()
         regrasp = ctx.skill("regrasp")
         regrasp.start("regular")
-        status = _run(backend, regrasp, 15.0)
+        status = run_skill(backend, regrasp, 15.0)
         assert status == SkillStatus.SUCCESS, regrasp.message
         tcp = backend.arm.tcp_pose()
         fixed = backend.landmarks()["fixed_gripper"]
@@ -113,7 +103,7 @@ def test_regrasp_hands_the_cable_to_the_fixed_gripper_and_grips_again():
         # at the workspace bound with no regrasp possible, following fails instead of
         # holding still for ever
         follow.start(speed_m_s=0.025, max_travel_m=0.0)
-        assert _run(backend, follow, 1.0) == SkillStatus.FAILURE
+        assert run_skill(backend, follow, 1.0) == SkillStatus.FAILURE
         assert "stuck at the workspace bound" in follow.message
 
 
@@ -128,18 +118,20 @@ def test_a_turn_of_the_simulated_arm_arrives_without_overshooting():
             [start.rx, start.ry, start.rz])
         motion.start_move(Pose(start.x, start.y, start.z, *target.as_rotvec()),
                           keep_orientation=False)
-        rate = Rate(backend.clock, 125.0)
-        worst, status = 0.0, SkillStatus.RUNNING
-        for n in range(400):
-            if status == SkillStatus.RUNNING:
-                status = motion.step()
-            elif n > 300:
-                break
-            rate.sleep()
+        worst = 0.0
+
+        def track() -> None:
+            nonlocal worst
             pose = backend.arm.tcp_pose()
             off = (target.inv() * Rotation.from_rotvec([pose.rx, pose.ry, pose.rz])).as_rotvec()
             if off[2] < 0:  # beyond the target, turning clockwise
                 worst = max(worst, -off[2])
+
+        status = run_skill(backend, motion, 3.2, on_step=track)
+        rate = Rate(backend.clock, 125.0)
+        for _ in range(100):  # the arm brakes after arriving
+            rate.sleep()
+            track()
         assert status == SkillStatus.SUCCESS, motion.message
         assert math.degrees(worst) < 0.5, math.degrees(worst)
 
