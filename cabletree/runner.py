@@ -54,6 +54,10 @@ class RunResult:
         error: what went wrong, for status ``"error"``.
         messages: each skill's last message (``{"align": "aligned: tilt 0.3 deg, ...",
             "insert": "seated: ..."}``), to tell why a run ended as it did.
+        plug: where the plug ended, relative to the jack (sim ground truth, None without a
+            plug): ``depth_m`` (pin tip below the jack's top face), ``radial_offset_m`` (tip
+            from the bore axis), ``tilt_rad`` (pin against the bore axis), ``seated``. It
+            tells a miss that went in short or off the axis from one that stayed out.
     """
 
     status: str
@@ -74,6 +78,7 @@ class RunResult:
     error: str | None = None
     messages: dict[str, str] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    plug: dict[str, Any] | None = None
     exception: BaseException | None = field(default=None, repr=False, compare=False)
 
     def to_json(self) -> dict[str, Any]:
@@ -106,10 +111,12 @@ def truth_metrics(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
         cable_length_m: the cable's length, to turn an arc length into a fraction.
 
     Returns:
-        ``{"followed_fraction", "followed_m", "inserted"}``, each None when unknown.
+        ``{"followed_fraction", "followed_m", "inserted", "plug"}``, each None when unknown
+        (``plug``: the plug state's depth, radial offset, tilt and seated flag).
     """
     truth = getattr(backend, "truth", None)
-    out: dict[str, Any] = {"followed_fraction": None, "followed_m": None, "inserted": None}
+    out: dict[str, Any] = {"followed_fraction": None, "followed_m": None, "inserted": None,
+                           "plug": None}
     if truth is None:
         return out
     fraction = _read(truth, "followed_fraction")
@@ -123,6 +130,10 @@ def truth_metrics(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
     plug = _read(truth, "plug_state")
     seated = getattr(plug, "seated", None) if plug is not None else None
     out["inserted"] = None if seated is None else bool(seated)
+    if seated is not None:
+        out["plug"] = {"depth_m": float(plug.depth_m),
+                       "radial_offset_m": float(plug.radial_offset_m),
+                       "tilt_rad": float(plug.tilt_rad), "seated": bool(seated)}
     return out
 
 
@@ -315,4 +326,5 @@ def _summary(context: RobotContext, status: str, ticks: int, sim_time_s: float,
         ticks=ticks,
         messages=context.messages(),
         extra=dict(stats.extra),
+        plug=truth["plug"],
     )

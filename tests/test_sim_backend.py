@@ -176,6 +176,20 @@ def test_headphone_cable_has_a_plug_with_housing_and_pin():
         assert s.truth.housing_ahead_m() is None
 
 
+def test_run_metrics_report_where_the_plug_ended():
+    from cabletree.runner import truth_metrics
+
+    with SimBackend("headphone", seed=0, tactile=False, randomise=False) as s:
+        plug = s.truth.plug_state()
+        out = truth_metrics(s, s.cable.length_m)["plug"]
+    assert out == {"depth_m": pytest.approx(plug.depth_m),
+                   "radial_offset_m": pytest.approx(plug.radial_offset_m),
+                   "tilt_rad": pytest.approx(plug.tilt_rad), "seated": False}
+    assert out["radial_offset_m"] > 0.1
+    with SimBackend("usb_nylon", seed=0, tactile=False, randomise=False) as s:
+        assert truth_metrics(s, s.cable.length_m)["plug"] is None
+
+
 def test_sensors_are_built_lazily_and_render_frames(sim):
     sim.reset(0)
     sensors = sim.sensors

@@ -156,3 +156,4 @@ def test_headphone_demo_follows_to_the_plug_and_seats_it():
     assert result.followed_fraction is not None and result.followed_fraction > 0.9
     assert result.status == "success", result
     assert result.inserted is True and plug.seated, plug
+    assert result.to_json()["plug"]["seated"] is True
