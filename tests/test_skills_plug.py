@@ -1,4 +1,5 @@
-"""The insertion's search pattern: nearest places first, evenly spaced, covering its disc."""
+"""The insertion's search pattern (nearest places first, evenly spaced, covering its disc),
+and the plug felt by the fingers' opening on the kinematic robot."""
 
 from __future__ import annotations
 
@@ -7,7 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from cabletree.skills.plug import InsertSkill, search_pattern
+from cabletree.backends.base import Rate
+from cabletree.cables import load_cable
+from cabletree.skills.context import RobotContext, RunConfig
+from cabletree.skills.plug import InsertSkill, PlugSkill, search_pattern
+from cabletree.testing import KinematicBackend
+from cabletree.types import CableEstimate
 
 
 def test_pattern_rings_hold_six_k_places_at_k_steps():
@@ -35,3 +41,80 @@ def test_every_point_of_the_disc_is_near_a_place(rings):
 
 def test_no_rings_means_no_search():
     assert search_pattern(4e-4, 0) == []
+
+
+# ----------------------------------------------------------------- the plug felt by the opening
+
+
+class _SteadyReader:
+    """The moving reader: an imprint at the grip controller's friction target, ``y_m`` off
+    the pad centre, and a plug detector that never fires (a wedged housing's imprint reads
+    unlike a plug's)."""
+
+    def __init__(self, y_m: float = 0.0):
+        self.y_m = y_m
+        self.latest = CableEstimate()
+        self.invalid_run = 0
+        self.plug = self
+
+    detected = False
+
+    def update(self, estimate: CableEstimate) -> None:
+        pass
+
+    def poll(self) -> CableEstimate:
+        self.latest = CableEstimate(y=self.y_m, theta=0.0, quality=1.0, valid=True, width=0.002,
+                                    contact_area=4e-5, friction_d=1.2e-4)
+        return self.latest
+
+    def reset(self) -> None:
+        self.latest = CableEstimate()
+
+
+def _plug_felt_holding(width_m: float, following: bool = True, seconds: float = 1.0,
+                       y_m: float = 0.0):
+    """Hold an object ``width_m`` wide in the moving gripper of the kinematic robot with the
+    headphone cable, its imprint read ``y_m`` off centre, follow (or not) and ask the plug
+    skill every cycle; return the skill and the time it first said felt (None if never)."""
+    spec = load_cable("headphone")
+    with KinematicBackend(spec) as backend:
+        backend.moving_gripper.object_width_m = width_m
+        ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
+        ctx._skills["tactile.moving"] = _SteadyReader(y_m)
+        rate = Rate(backend.clock, ctx.config.control_rate_hz)
+        backend.moving_gripper.command_width(0.0, 300.0)
+        for _ in range(200):
+            rate.sleep()
+        plug, follow = ctx.skill("plug"), ctx.skill("follow")
+        if following:
+            follow.start(max_travel_m=0.45)
+        t0 = backend.clock.now()
+        for _ in range(round(seconds * ctx.config.control_rate_hz)):
+            if following:
+                follow.step()
+            if plug.plug_felt():
+                return plug, backend.clock.now() - t0
+            rate.sleep()
+        return plug, None
+
+
+def test_fingers_held_open_by_a_wedged_housing_mean_the_plug():
+    plug_spec = load_cable("headphone").plug
+    plug, after_s = _plug_felt_holding(plug_spec.housing_diameter_m + 1.5e-3)
+    assert after_s is not None, "never felt"
+    assert PlugSkill.OPENING_PERSIST_S <= after_s < PlugSkill.OPENING_PERSIST_S + 0.05
+    assert plug.felt_by == "opening" and plug.detected
+    # felt with its start at the pad centre: the tip lies a housing and a pin ahead
+    assert plug.tip_distance_m() == pytest.approx(plug_spec.housing_length_m
+                                                  + plug_spec.length_m)
+
+
+def test_a_housing_squeezed_straight_or_a_gripper_at_rest_is_not_taken_for_the_plug():
+    plug_spec = load_cable("headphone").plug
+    wide = plug_spec.housing_diameter_m + 1.5e-3
+    # just under the housing's diameter: a straight housing, left to the imprint detector
+    plug, after_s = _plug_felt_holding(plug_spec.housing_diameter_m - 1e-4)
+    assert after_s is None and not plug.detected
+    # wide open but not following (a regrasp's release, the start): not the plug
+    plug, after_s = _plug_felt_holding(wide, following=False)
+    assert after_s is None and not plug.detected

@@ -18,8 +18,9 @@ trees:
         - behaviour: PlugFelt            # the cable may have ended without a plug
           name: plug in the grip
         - behaviour: GraspCable          # squeeze the housing: it must not turn in the grip
-          name: squeeze the plug
-          params: {gripper: moving, current_ma: 800.0, min_object_width_m: 0.003}
+          name: squeeze the plug         # (a wedged housing turns straight slowly: 8 s)
+          params: {gripper: moving, current_ma: 800.0, min_object_width_m: 0.003,
+                   timeout_s: 8.0}
         - behaviour: OpenGripper
           name: release the fixed gripper
           params: {gripper: fixed}

@@ -201,7 +201,8 @@ class FollowSkill:
         has_plug = cable is not None and cable.plug is not None
         if self._near_end() and not has_plug:
             return False
-        if self.context.skill("plug").detected:
+        plug = self.context.skill("plug")
+        if plug.detected or plug.held_open():
             return False  # the housing in the grip reads unlike the cable: not a fall
         return self._about
 
@@ -279,6 +280,11 @@ class FollowSkill:
         stats.follow_distance_m += max(tcp.x - self._last_x, 0.0)
         self._last_t, self._last_x = now, tcp.x
         return SkillStatus.RUNNING
+
+    @property
+    def following(self) -> bool:
+        """Whether the gripper is sliding along the cable now (started and not stopped)."""
+        return self._active
 
     def stop(self) -> None:
         """Stop the arm; keep the grip as it is."""

@@ -151,12 +151,34 @@ class PlugSkill:
         seat_advance_m: how far to slide on after the housing's start reached the pad centre.
     """
 
+    OPENING_PERSIST_S = 0.3
+    """While following a cable with a plug, the fingers standing open wider than the housing
+    (:data:`OPENING_MARGIN_M`) this long mean the housing is wedged between them (traced in
+    ``bench insertion``: a housing that came in tilted held the fingers at 7-9 mm for 1.5 s;
+    its imprint read as a narrow cable or as one 20 mm off the centre, and the plug passed
+    unfelt). With the sim's truth on two such runs, the housing's start lay 1-4 mm ahead of
+    the pad centre then and stayed there while the gripper slid on (the pads push the wedged
+    housing along), so the plug counts as felt at once, its start at the centre. A housing
+    that slides in straight opens the fingers that wide about 0.1 s before its imprint is
+    felt (2-3 mm ahead of the centre, five of the 20 trials); that detection, with its seat
+    advance, must come first: after 0.1 s the opening fired first on those five and the plug
+    then turned in the grip (13 inserted against 15)."""
+
+    OPENING_MARGIN_M = 5e-4
+    """How much wider than the housing's diameter the fingers must stand (a housing squeezed
+    straight leaves them just under it: 5.96 mm for the 6 mm housing when the imprint fired,
+    traced; wedged ones held them at 7.4 and 9.4 mm)."""
+
     def __init__(self, context: RobotContext, seat_advance_m: float = 0.008):
         self.context = context
         self.reader: TactileReader = context.skill("tactile.moving")
         self.seat_advance_m = seat_advance_m
         self.false_detections = 0
+        self.felt_by = ""
+        """What felt the plug: ``"imprint"`` (the tactile detector, confirmed by the
+        opening) or ``"opening"`` (the fingers held open by the housing)."""
         self._felt = False
+        self._open_since: float | None = None
         self._detected_at_m: float | None = None
         self.advance_m = 0.0
         """How far the housing's start lies behind the pad centre (slid since detection)."""
@@ -167,6 +189,32 @@ class PlugSkill:
         if cable is None or backend is None:
             return True
         return backend.moving_gripper.width() >= cable.housing_opening_m(_plug(self.context))
+
+    def _held_open_by_housing(self) -> bool:
+        """Whether the fingers have stood open past the housing for
+        :data:`OPENING_PERSIST_S` while following a cable with a plug."""
+        cable = self.context.config.cable
+        backend = self.context.backend
+        if cable is None or cable.plug is None or backend is None:
+            return False
+        now = backend.clock.now()
+        follow = self.context.skill("follow")
+        if not (follow.following and self.held_open()):
+            self._open_since = None
+            return False
+        if self._open_since is None:
+            self._open_since = now
+        return now - self._open_since >= self.OPENING_PERSIST_S
+
+    def held_open(self) -> bool:
+        """Whether the fingers stand open past the housing (:data:`OPENING_MARGIN_M`) on a
+        cable with a plug: what is between them then is the housing, not a falling cable."""
+        cable = self.context.config.cable
+        backend = self.context.backend
+        if cable is None or cable.plug is None or backend is None:
+            return False
+        return (backend.moving_gripper.width()
+                >= cable.plug.housing_diameter_m + self.OPENING_MARGIN_M)
 
     def plug_felt(self, min_width_m: float | None = None) -> bool:
         """True once the plug has been felt and the housing slid into the pad.
@@ -180,9 +228,18 @@ class PlugSkill:
         if self._detected_at_m is None and self.reader.plug.detected:
             if self._opening_confirms():
                 self._detected_at_m = slid
+                self.felt_by = "imprint"
             else:
                 self.false_detections += 1
                 self.reader.plug.reset()
+        if self._detected_at_m is None and self._held_open_by_housing():
+            # the housing pried in at the pad centre and is pushed along there: felt now,
+            # its start at the centre (it does not slide on)
+            self._detected_at_m = slid
+            self.advance_m = 0.0
+            self.felt_by = "opening"
+            self._felt = True
+            return True
         if self._detected_at_m is not None:
             self.advance_m = slid - self._detected_at_m
             self._felt = self.advance_m >= self.seat_advance_m
