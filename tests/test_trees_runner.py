@@ -51,6 +51,36 @@ def test_grasp_move_open_succeeds_and_ends_at_the_target(load_tree, kinematic_co
     assert result.sim_time_s > 0.5
 
 
+def test_a_fallback_on_the_same_skill_is_not_stopped_by_the_failed_branch(load_tree,
+                                                                          kinematic_context):
+    """A memory selector: the squeeze fails, the fallback loosens the same gripper. py_trees
+    resets the failed branch to INVALID on the next tick; that must not stop the gripper
+    skill the fallback now drives."""
+    backend = kinematic_context.backend
+    root = load_tree("""
+        cabletree: 1
+        trees:
+          t:
+            selector:
+              name: squeeze, else loosen
+              memory: true
+              children:
+                - behaviour: GraspCable
+                  params: {gripper: moving, current_ma: 800.0, timeout_s: 0.0}
+                - sequence:
+                    name: loosen, then squeeze again
+                    memory: true
+                    children:
+                      - behaviour: OpenGripper
+                        params: {gripper: moving, width_m: 0.010}
+                      - behaviour: GraspCable
+                        params: {gripper: moving, current_ma: 800.0}
+        """, context=kinematic_context)
+    result = run_tree(root, kinematic_context, max_time_s=30.0)
+    assert result.status == "success", (result.error, result.messages)
+    assert backend.moving_gripper.width() == pytest.approx(backend.cable.diameter_m, abs=1e-6)
+
+
 def test_failure_brings_the_robot_to_a_safe_stop(load_tree, cabletree_cable):
     # The fixed gripper holds nothing: its grasp closes on air and fails, mid-move of the arm.
     backend = KinematicBackend(cabletree_cable, holding=("moving",))

@@ -87,10 +87,20 @@ class SkillAction(RobotBehaviour):
         return status
 
     def terminate(self, new_status: Status) -> None:
-        """Stop the skill (interrupted or done: skills make stopping idempotent)."""
+        """Stop the skill when this node finishes or is interrupted.
+
+        A node that already finished (and stopped its skill then) and is later reset to
+        INVALID leaves the skill alone: a sibling may be driving the same skill by then.
+        py_trees' composites with memory reset their finished children on later ticks, so a
+        selector whose failed GraspCable is followed by an OpenGripper on the same gripper
+        had the opening stopped under it ("not started").
+        """
         skill = getattr(self, "skill", None)
-        if skill is not None:
-            skill.stop()
+        if skill is None:
+            return
+        if new_status == Status.INVALID and self.status in (Status.SUCCESS, Status.FAILURE):
+            return
+        skill.stop()
 
 
 class SkillCondition(RobotBehaviour):
