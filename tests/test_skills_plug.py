@@ -47,12 +47,10 @@ def test_no_rings_means_no_search():
 
 
 class _SteadyReader:
-    """The moving reader: an imprint at the grip controller's friction target, ``y_m`` off
-    the pad centre, and a plug detector that never fires (a wedged housing's imprint reads
-    unlike a plug's)."""
+    """The moving reader: a centred imprint at the grip controller's friction target, and a
+    plug detector that never fires (a wedged housing's imprint reads unlike a plug's)."""
 
-    def __init__(self, y_m: float = 0.0):
-        self.y_m = y_m
+    def __init__(self):
         self.latest = CableEstimate()
         self.invalid_run = 0
         self.plug = self
@@ -63,7 +61,7 @@ class _SteadyReader:
         pass
 
     def poll(self) -> CableEstimate:
-        self.latest = CableEstimate(y=self.y_m, theta=0.0, quality=1.0, valid=True, width=0.002,
+        self.latest = CableEstimate(y=0.0, theta=0.0, quality=1.0, valid=True, width=0.002,
                                     contact_area=4e-5, friction_d=1.2e-4)
         return self.latest
 
@@ -71,16 +69,15 @@ class _SteadyReader:
         self.latest = CableEstimate()
 
 
-def _plug_felt_holding(width_m: float, following: bool = True, seconds: float = 1.0,
-                       y_m: float = 0.0):
+def _plug_felt_holding(width_m: float, following: bool = True, seconds: float = 1.0):
     """Hold an object ``width_m`` wide in the moving gripper of the kinematic robot with the
-    headphone cable, its imprint read ``y_m`` off centre, follow (or not) and ask the plug
-    skill every cycle; return the skill and the time it first said felt (None if never)."""
+    headphone cable, follow (or not) and ask the plug skill every cycle; return the skill and
+    the time it first said felt (None if never)."""
     spec = load_cable("headphone")
     with KinematicBackend(spec) as backend:
         backend.moving_gripper.object_width_m = width_m
         ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
-        ctx._skills["tactile.moving"] = _SteadyReader(y_m)
+        ctx._skills["tactile.moving"] = _SteadyReader()
         rate = Rate(backend.clock, ctx.config.control_rate_hz)
         backend.moving_gripper.command_width(0.0, 300.0)
         for _ in range(200):

@@ -125,8 +125,9 @@ def alpha_from_measurements(tcp_pose: Pose, y_m: float, fixed_gripper: Pose) -> 
     return wrap_angle(math.atan2(chord[1], chord[0]) - math.atan2(axis[1], axis[0]))
 
 
-def _yaw(rotvec: tuple[float, float, float] | list[float], direction: list[float]) -> float:
-    v = Rotation.from_rotvec(rotvec).apply(direction)
+def _yaw(pose: Pose) -> float:
+    """Heading of the pose's X axis seen from above, radians."""
+    v = Rotation.from_rotvec([pose.rx, pose.ry, pose.rz]).apply([1.0, 0.0, 0.0])
     return math.atan2(v[1], v[0])
 
 
@@ -148,9 +149,7 @@ def cable_theta(tcp_pose: Pose, measured_rad: float, fixed_gripper: Pose) -> flo
         theta in ``[-pi, pi)``, radians; ``measured_rad`` itself while the TCP's X axis lies along
         the fixed gripper's.
     """
-    offset = wrap_angle(_yaw([tcp_pose.rx, tcp_pose.ry, tcp_pose.rz], [1.0, 0.0, 0.0])
-                        - _yaw([fixed_gripper.rx, fixed_gripper.ry, fixed_gripper.rz],
-                               [1.0, 0.0, 0.0]))
+    offset = wrap_angle(_yaw(tcp_pose) - _yaw(fixed_gripper))
     return wrap_angle(measured_rad + offset) if offset != 0.0 else float(measured_rad)
 
 

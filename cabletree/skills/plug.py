@@ -193,15 +193,10 @@ class PlugSkill:
     def _held_open_by_housing(self) -> bool:
         """Whether the fingers have stood open past the housing for
         :data:`OPENING_PERSIST_S` while following a cable with a plug."""
-        cable = self.context.config.cable
-        backend = self.context.backend
-        if cable is None or cable.plug is None or backend is None:
-            return False
-        now = backend.clock.now()
-        follow = self.context.skill("follow")
-        if not (follow.following and self.held_open()):
+        if not (self.held_open() and self.context.skill("follow").following):
             self._open_since = None
             return False
+        now = self.context.backend.clock.now()
         if self._open_since is None:
             self._open_since = now
         return now - self._open_since >= self.OPENING_PERSIST_S
