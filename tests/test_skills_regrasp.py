@@ -22,14 +22,18 @@ from cabletree.types import CableEstimate, Pose
 
 class SpringingCable:
     """The moving reader: ``gripped_y`` with the fingers on the cable, ``released_y`` once
-    they opened more than half the regrasp's release width beyond it; after the move
-    across, the cable lies at the pad centre less the part of the move that dragged it
-    along (none here)."""
+    they opened more than half the regrasp's release width beyond it (unreadable for
+    ``unreadable_s`` after the opening, as a fast spring blurs the imprint); after the
+    move across, the cable lies at the pad centre less the part of the move that dragged
+    it along (none here)."""
 
-    def __init__(self, backend: KinematicBackend, gripped_y: float, released_y: float):
+    def __init__(self, backend: KinematicBackend, gripped_y: float, released_y: float,
+                 unreadable_s: float = 0.0):
         self.backend = backend
         self.gripped_y, self.released_y = gripped_y, released_y
+        self.unreadable_s = unreadable_s
         self.tcp_y_at_release: float | None = None
+        self.released_at: float | None = None
         self.latest = CableEstimate()
 
     def _y(self) -> float:
@@ -38,6 +42,7 @@ class SpringingCable:
         if width > self.backend.cable.diameter_m + RegraspConfig.release_width_m / 2:
             if self.tcp_y_at_release is None:
                 self.tcp_y_at_release = tcp_y
+                self.released_at = self.backend.clock.now()
             # the cable stays where it sprang to while the pad moves under it
             return self.released_y - (tcp_y - self.tcp_y_at_release)
         if self.tcp_y_at_release is not None:
@@ -45,12 +50,56 @@ class SpringingCable:
         return self.gripped_y
 
     def poll(self) -> CableEstimate:
-        self.latest = CableEstimate(y=self._y(), theta=0.0, quality=1.0, valid=True,
+        y = self._y()
+        springing = (self.released_at is not None
+                     and self.backend.clock.now() - self.released_at < self.unreadable_s)
+        self.latest = CableEstimate(y=y, theta=0.0, quality=1.0, valid=not springing,
                                     width=0.0035, contact_area=2e-5, friction_d=1e-4)
         return self.latest
 
     def reset(self) -> None:
         self.latest = CableEstimate()
+
+
+def _regrasp_springing(gripped_y: float, released_y: float, unreadable_s: float = 0.0,
+                       ) -> tuple[SpringingCable, KinematicBackend, list[str], SkillStatus, str]:
+    """Run an emergency regrasp on a :class:`SpringingCable`; return the reader, the robot,
+    the phases in order, the status and the regrasp's message."""
+    spec = load_cable("usb_nylon")
+    backend = KinematicBackend(spec)
+    ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
+    reader = SpringingCable(backend, gripped_y, released_y, unreadable_s)
+    ctx._skills["tactile.moving"] = reader  # the skills take this as the moving reader
+    regrasp = ctx.skill("regrasp")
+    phases: list[str] = []
+
+    def note_phase() -> None:
+        if regrasp._phase_name not in phases[-1:]:
+            phases.append(regrasp._phase_name)
+
+    regrasp.start("emergency")
+    status = run_skill(backend, regrasp, 40.0, ctx.config.control_rate_hz, note_phase)
+    return reader, backend, phases, status, regrasp.message
+
+
+def test_the_move_across_waits_for_the_springing_cable_to_be_read():
+    # the released cable springs from 3 to 5 mm, unreadable for 0.4 s: one move by the
+    # settled 5 mm, not by the 3 mm read before the release
+    reader, backend, phases, status, message = _regrasp_springing(0.003, 0.005, 0.4)
+    with backend:
+        assert status == SkillStatus.SUCCESS, message
+        assert phases.count("re-centre") == 1, phases
+        assert abs(reader.latest.y) < 3e-4, reader.latest.y
+
+
+def test_a_cable_that_springs_past_a_readable_imprint_gets_another_round():
+    # sprung 9 mm off, beyond a plausible reading: the move by the 3 mm read before the
+    # release leaves it 6 mm off; gripped again, it is read there and re-centred once more
+    reader, backend, phases, status, message = _regrasp_springing(0.003, 0.009)
+    with backend:
+        assert status == SkillStatus.SUCCESS, message
+        assert phases.count("re-centre") == 2, phases
+        assert abs(reader.latest.y) < 3e-4, reader.latest.y
 
 
 def test_the_move_across_uses_where_the_released_cable_settled():

@@ -83,9 +83,16 @@ class RegraspConfig:
         max_recentre_rounds: sense/release/re-centre/grip rounds at most (the opened fingers
             still drag the cable, which rests on the lower pad, part of the way).
         resettle_s: after the release, how long the moving sensor watches where the cable
-            settles before the move across (traced in lost runs of ``bench faults``: a
-            released cable sprang from 3.5 to 6.9 mm off centre, and the move by the reading
-            taken before the release left it there).
+            settles before the move across, at least (traced in lost runs of ``bench
+            faults``: a released cable sprang from 3.5 to 6.9 mm off centre, and the move by
+            the reading taken before the release left it there).
+        resettle_max_s: how long at most; the watch ends earlier once the last
+            ``resettle_frames`` readings lie within ``resettle_spread_m`` of each other
+            (traced: a cable held straight against its curl sprang from 4.5 to 9.3 mm in
+            0.1 s, the frames in between unreadable; after 0.15 s the readings still mixed
+            before and after, and the move went 4.5 mm of the 9).
+        resettle_frames: readings that must agree.
+        resettle_spread_m: how closely.
         straighten_kinds: the regrasps whose return turns the gripper (measured with
             ``cabletree bench``, 5 trials a case, against no turn: emergency regrasps only
             kept image noise sigma 10 at 1.00 (0.86) and hdmi_rubber at 0.40 (0.30), and
@@ -103,7 +110,8 @@ class RegraspConfig:
             straightened by 11 deg sprang to 24 deg on the pad when the fingers opened to
             re-centre it, and was lost: ``bench faults``, 10 % drops, seed 865835247).
         min_gain_m: a further round only if the last one brought the cable at least this
-            much nearer the pad centre (near the cable's end the opened fingers dragged the
+            much nearer the pad centre than where its move started from (the settled
+            reading after the release; near the cable's end the opened fingers dragged the
             short, light remainder along and turned it: each round left it further off, and
             after three it lay at 60 deg, 15 mm off, and was lost at the next grasp).
     """
@@ -121,6 +129,9 @@ class RegraspConfig:
     max_recentre_rounds = 3
     min_gain_m = 0.0003
     resettle_s = 0.15
+    resettle_max_s = 0.6
+    resettle_frames = 3
+    resettle_spread_m = 0.0004
     straighten_above_rad = math.radians(1.0)
     max_straighten_rad = math.radians(6.0)
     straighten_kinds: tuple[str, ...] = ("emergency",)
@@ -155,7 +166,7 @@ class RegraspSkill:
         self._recentre = False
         self._rounds = 1
         self._sensed_y_m = math.inf
-        self._settled_y: deque[float] = deque(maxlen=3)
+        self._settled_y: deque[float] = deque(maxlen=16)
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
@@ -323,10 +334,24 @@ class RegraspSkill:
         est = self.follow.reader.poll()
         if est is not None and est.valid and abs(est.y) < MAX_PLAUSIBLE_Y_M:
             self._settled_y.append(est.y)
-        if self.backend.clock.now() - self._phase_start < self.config.resettle_s:
+        cfg = self.config
+        elapsed = self.backend.clock.now() - self._phase_start
+        if elapsed < cfg.resettle_s:
             return SkillStatus.RUNNING
+        agreed = (len(self._settled_y) >= cfg.resettle_frames
+                  and np.ptp(list(self._settled_y)[-cfg.resettle_frames:])
+                  <= cfg.resettle_spread_m)
+        if not agreed and elapsed < cfg.resettle_max_s:
+            return SkillStatus.RUNNING  # still springing (or its frames unreadable)
         if self._settled_y:
-            self._moving_y = float(np.median(self._settled_y))
+            recent = list(self._settled_y)[-cfg.resettle_frames:]
+            self._moving_y = float(np.median(recent))
+            # the round's gain is judged against where the move starts from
+            self._sensed_y_m = abs(self._moving_y)
+        else:
+            # it sprang beyond a readable imprint (off the pad's edge): where the move leaves
+            # it is unknown, so the gripped reading after it decides on another round
+            self._sensed_y_m = math.inf
         return SkillStatus.SUCCESS
 
     def _start_recentre(self) -> None:
