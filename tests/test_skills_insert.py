@@ -111,3 +111,61 @@ def test_a_stop_well_short_of_the_depth_is_a_jam(stop_short_m):
     assert status == SkillStatus.FAILURE
     assert message.startswith("jammed"), message
     assert descended < PLANNED - SEAT_TOLERANCE_M
+
+
+class _JamThatClearsWhenLifted:
+    """The pin jams by its tilt ``short_m`` short of the seat (the load then builds as on a
+    stop) until the TCP lifts ``clear_m`` off the deepest point; after that it runs free to
+    the housing's stop 1 mm past the plan."""
+
+    def __init__(self, short_m: float, clear_m: float = 5e-4):
+        self.jam_at = PLANNED + 0.001 - short_m
+        self.clear_m = clear_m
+        self.deepest = 0.0
+        self.cleared = False
+
+    def __call__(self, d: float) -> float:
+        self.deepest = max(self.deepest, d)
+        if self.deepest - d >= self.clear_m and self.deepest > self.jam_at:
+            self.cleared = True
+        stop = PLANNED + 0.001 if self.cleared else self.jam_at
+        return 2e-4 + 0.5 * max(0.0, d - stop)
+
+
+def test_a_pin_jammed_short_of_the_seat_is_lifted_off_and_pushed_home():
+    """Traced in the sim (seed 1185992550): a pin tilted 1.1 deg jammed 1.2 mm short of the
+    seat, with the load building as on the housing's stop. The stop is tried again after a
+    lift; the second push goes on to the seat."""
+    load = _JamThatClearsWhenLifted(short_m=0.0012)
+    status, message, descended = push(load, DEPTH)
+    assert status == SkillStatus.SUCCESS, message
+    assert message.startswith("seated"), message
+    assert load.cleared
+    assert descended >= PLANNED + 0.0009, descended
+
+
+class _SeatWithBoreFriction:
+    """The housing's stop 1 mm past the plan, plus the bore's friction on the pin: its share
+    of the load turns round with the motion, over ``reverse_m`` of travel (the gel shears
+    back), from ``+friction`` going down to ``-friction`` going up."""
+
+    def __init__(self, friction: float = 1.5e-4, reverse_m: float = 6e-4):
+        self.friction, self.reverse_m = friction, reverse_m
+        self.share = friction
+        self.last_d = 0.0
+
+    def __call__(self, d: float) -> float:
+        self.share += 2.0 * self.friction * (d - self.last_d) / self.reverse_m
+        self.share = min(self.friction, max(-self.friction, self.share))
+        self.last_d = d
+        return 2e-4 + self.share + 0.5 * max(0.0, d - (PLANNED + 0.001))
+
+
+def test_pushing_again_is_not_stopped_by_the_bore_friction_turning_round():
+    """After the lift the bore's friction on the pin pulls the other way; going down again it
+    turns back, a change of the load as large as a seat's. The second push is judged only
+    near the first stop, so it ends at the seat, not 0.7 mm above it."""
+    status, message, descended = push(_SeatWithBoreFriction(), DEPTH)
+    assert status == SkillStatus.SUCCESS, message
+    assert message.startswith("seated"), message
+    assert descended >= PLANNED + 0.0009, descended

@@ -425,7 +425,9 @@ class InsertSkill:
     :data:`OVERTRAVEL_M` past the planned depth: the pin's tip is only known to within the
     plug detector's lag along the cable (~2 mm), and the seat is recognised by feel (the
     housing on the jack's top: the load on the gel changes, or the arm stalls) rather than by
-    distance.
+    distance. A stop felt near the full depth is tried again (:data:`RESEAT_LIFT_M`): a pin
+    tilted in the bore can jam short of the seat, with the load building as on the housing's
+    stop (traced: 1.1 deg, 1.2 mm short); the seat is where two pushes stop alike.
 
     Args:
         context: the robot.
@@ -463,6 +465,13 @@ class InsertSkill:
     STALL_S = 0.3
     """The arm descending less than a quarter of the slow speed over this long has stalled
     (something under the gripper holds it)."""
+    RESEAT_LIFT_M = 1e-3
+    """A stop felt near the full depth is tried again: lift this much, push again."""
+    RESEAT_MATCH_M = 2e-4
+    """The seat is where two pushes stop within this of each other (a pin jammed by its
+    tilt short of the seat may go on once lifted off the jam)."""
+    MAX_RESEATS = 2
+    """Pushes again at most (then the last stop counts as the seat)."""
 
     def __init__(self, context: RobotContext):
         backend = context.backend
@@ -495,6 +504,9 @@ class InsertSkill:
         self._xy0 = (0.0, 0.0)
         self._lift_to_z = 0.0
         self._free_pose: tuple[float, float] | None = None
+        self._reseats = 0
+        self._seat_descended: float | None = None
+        self._resume_at: float | None = None
         self.centring = True
         self.motion = context.skill("motion")
 
@@ -536,12 +548,15 @@ class InsertSkill:
         self._d_seat = min(self.SEAT_FORCE_N, max_force_n) * 1e-4
         self._offsets = search_pattern(self.SEARCH_STEP_M, self.SEARCH_RINGS) if search else []
         self._search_next = 0
+        self._reseats = 0
+        self._seat_descended = None
+        self._resume_at = None
         self.centring = centring
         self._begin_push()
         self._active = True
         self.message = f"inserting {depth_m * 1e3:.1f} mm"
 
-    def _begin_push(self) -> None:
+    def _begin_push(self, keep_free_pose: bool = False) -> None:
         """(Re)start a push from where the TCP is: fresh shear baselines and stall window."""
         self._phase = "push"
         self._d0 = None
@@ -550,7 +565,8 @@ class InsertSkill:
         self._recent_d = []
         self._progress = []
         self._push_start_s = self.backend.clock.now()
-        self._free_pose = None
+        if not keep_free_pose:
+            self._free_pose = None
 
     def _descended(self) -> float:
         return self._z0 - self.backend.arm.tcp_pose().z
@@ -559,6 +575,16 @@ class InsertSkill:
         """The push met resistance: seated if deep enough, jammed otherwise."""
         self.stop()
         if descended >= self._depth - SEAT_TOLERANCE_M:
+            deeper = (self._seat_descended is None
+                      or descended > self._seat_descended + self.RESEAT_MATCH_M)
+            if deeper and self._reseats < self.MAX_RESEATS:
+                # lift off and push again: the seat stops the pin where it stopped before
+                self._reseats += 1
+                self._seat_descended = descended
+                self._lift_to_z = self.backend.arm.tcp_pose().z + self.RESEAT_LIFT_M
+                self._phase = "reseat"
+                self._active = True
+                return SkillStatus.RUNNING
             self.message = (f"seated: pushed {descended * 1e3:.1f} mm down, the housing "
                             f"stopped it ({why})")
             # back off the push's preload (the fingertips pressed on the jack's face could
@@ -587,6 +613,18 @@ class InsertSkill:
         """The relief after the seat; or the lift, then the shift to the next place of the
         search pattern."""
         arm = self.backend.arm
+        if self._phase == "reseat":
+            if arm.tcp_pose().z >= self._lift_to_z - 2e-5:
+                arm.stop()
+                self._begin_push(keep_free_pose=True)
+                # going down again the bore's friction on the pin turns round, which changes
+                # the load on the gel: the seat tests resume near the last stop
+                assert self._seat_descended is not None
+                self._resume_at = self._seat_descended - self.RESEAT_MATCH_M
+                self.reader.poll()  # a frame taken while lifting is not a baseline
+                return SkillStatus.RUNNING
+            arm.set_tcp_velocity([0.0, 0.0, SLOW_M_S, 0.0, 0.0, 0.0], 2 * self.period_s)
+            return SkillStatus.RUNNING
         if self._phase == "relieve":
             if arm.tcp_pose().z >= self._lift_to_z - 2e-5:
                 self.stop()
@@ -626,6 +664,12 @@ class InsertSkill:
         descended = self._descended()
         near_seat = descended >= self._depth - SEAT_TOLERANCE_M
         feel_seat = descended >= self._depth - SEAT_FEEL_M
+        if self._resume_at is not None:
+            if descended < self._resume_at:
+                near_seat = feel_seat = False  # pushing again: back down to the last stop
+            else:
+                self._resume_at = None
+                self._thetas = []  # the plug's angle before the lift is no baseline
         est = self.reader.poll()
         if est is not None and est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M:
             self._thetas.append(est.theta)
