@@ -127,3 +127,32 @@ def test_aggregate_counts_false_plug_detections_and_the_largest_error():
     assert row["false_plug_detection"] == pytest.approx(0.25)
     assert row["plug_detect_error_max_abs_m"] == pytest.approx(0.008)
     assert row["plug_detect_error_m"] == pytest.approx((0.001 - 0.003 + 0.008) / 3)
+
+
+def _bench_args(argv: list[str]) -> argparse.Namespace:
+    from cabletree.cli import build_parser
+    return build_parser().parse_args(["bench", *argv])
+
+
+def test_the_insertion_suite_sweeps_the_clearances_it_is_given():
+    suite = SUITES["insertion"]
+    nominal = suite.trials(2, _bench_args(["insertion", "--trials", "2"]))
+    assert {t.condition["jack_clearance_m"] for t in nominal} == {1e-4}
+    swept = suite.trials(2, _bench_args(["insertion", "--clearances", "5e-5,1e-4,3e-4"]))
+    assert [t.condition["jack_clearance_m"] for t in swept] == [5e-5, 5e-5, 1e-4, 1e-4,
+                                                                3e-4, 3e-4]
+    # the nominal clearance keeps its seeds; the others get their own
+    assert [t.seed for t in swept[2:4]] == [t.seed for t in nominal]
+    assert len({t.seed for t in swept}) == 6
+    # bench all has no sweep option: its insertion part stays nominal
+    assert all(t.condition["jack_clearance_m"] == 1e-4
+               for t in suite.trials(1, _bench_args(["all"])))
+
+
+@pytest.mark.parametrize("bad", ["0", "-1e-4", "abc", "1e-4,,3e-4", "inf"])
+def test_a_bad_clearance_list_exits_2_naming_it(bad, capsys):
+    from cabletree.cli import main
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "insertion", "--clearances", bad])
+    assert exc.value.code == 2
+    assert "--clearances" in capsys.readouterr().err

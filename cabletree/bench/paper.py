@@ -7,6 +7,7 @@ controllers    open-loop, open-loop-regrasp, p, lqr on usb_nylon at 0.025 m/s
 velocities     lqr on usb_nylon at 0.025, 0.045, 0.065 and 0.085 m/s
 cables         lqr at 0.025 m/s on the five paper cables
 insertion      the headphone demo (lqr) with a seeded jack pose error, per jack clearance
+               (``--clearances 5e-5,1e-4,3e-4`` sweeps it; default 0.1 mm)
 faults         lqr on usb_nylon under tactile drops, latency, noise, gripper lag, arm error
 all            controllers, velocities, cables and insertion, one report
 =============  ==============================================================================
@@ -37,9 +38,44 @@ from cabletree.cables import PAPER_CABLES
 from cabletree.errors import ConfigError
 from cabletree.faults import load_faults
 
-__all__ = ["SUITES", "PaperSuite"]
+__all__ = ["SUITES", "PaperSuite", "Sweep"]
 
 TRIAL_FN = "cabletree.bench.trials:run_trial"
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A suite option listing values of one condition field: the suite's conditions are then
+    repeated once per value (each keeps its seeds: they follow from the condition).
+
+    Args:
+        option: the command-line option, e.g. ``--clearances``.
+        key: the condition field it sets, e.g. ``jack_clearance_m``.
+        help: the option's help text.
+    """
+
+    option: str
+    key: str
+    help: str
+
+    @property
+    def dest(self) -> str:
+        """The option's attribute on the parsed arguments."""
+        return self.option.lstrip("-").replace("-", "_")
+
+
+def _positive_floats(text: str) -> list[float]:
+    """``"5e-5,1e-4"`` -> ``[5e-05, 0.0001]``; every value finite and > 0."""
+    values = []
+    for part in text.split(","):
+        try:
+            v = float(part)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{part}' is not a number") from None
+        if not (v > 0 and v < float("inf")):
+            raise argparse.ArgumentTypeError(f"{part} must be > 0")
+        values.append(v)
+    return values
 
 
 @dataclass
@@ -52,6 +88,7 @@ class PaperSuite:
     default_trials: int = 5
     by: tuple[str, ...] = ("controller", "cable", "speed_m_s")
     notes: list[str] = field(default_factory=list)
+    sweep: Sweep | None = None
 
     @property
     def HELP(self) -> str:  # noqa: N802 - the suite protocol's name
@@ -60,10 +97,21 @@ class PaperSuite:
     def configure(self, parser: argparse.ArgumentParser) -> None:
         """Options of the suite."""
         configure_common(parser, self.default_trials)
+        if self.sweep is not None:
+            parser.add_argument(self.sweep.option, type=_positive_floats, default=None,
+                                metavar="V[,V...]", help=self.sweep.help)
 
-    def trials(self, n: int) -> list[Trial]:
-        """The trials of this suite."""
-        return [Trial(self.name, c, i) for c in self.conditions for i in range(n)]
+    def conditions_for(self, args: argparse.Namespace | None = None) -> list[dict[str, Any]]:
+        """The conditions, repeated per value of the suite's sweep option if it was given."""
+        values = getattr(args, self.sweep.dest, None) if self.sweep and args else None
+        if not values:
+            return [dict(c) for c in self.conditions]
+        assert self.sweep is not None
+        return [{**c, self.sweep.key: v} for c in self.conditions for v in dict.fromkeys(values)]
+
+    def trials(self, n: int, args: argparse.Namespace | None = None) -> list[Trial]:
+        """The trials of this suite (with ``args``: its sweep option applied)."""
+        return [Trial(self.name, c, i) for c in self.conditions_for(args) for i in range(n)]
 
     def run(self, args: argparse.Namespace) -> dict[str, Any]:
         """Run (or resume) the suite; write its outputs."""
@@ -108,7 +156,7 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
     extra = load_faults(args.faults).to_json() if getattr(args, "faults", None) else {}
     trials: list[Trial] = []
     for suite in suites:
-        for t in suite.trials(args.trials):
+        for t in suite.trials(args.trials, args):
             t.condition.setdefault("max_time_s", args.max_time)
             if extra:  # the file's faults under each condition's own
                 t.condition["faults"] = {**extra, **t.condition.get("faults", {})}
@@ -208,7 +256,10 @@ SUITES: dict[str, PaperSuite] = {
          for c in (1e-4,)],
         default_trials=20, by=("controller", "cable", "speed_m_s", "jack_clearance_m"),
         notes=["Insertion: jack calibrated with a seeded 0.5 mm (std) pose error; success is "
-               "the simulator's judgement that the pin is seated."]),
+               "the simulator's judgement that the pin is seated."],
+        sweep=Sweep("--clearances", "jack_clearance_m",
+                    "radial jack clearances to sweep, metres, comma-separated (default "
+                    "0.0001; e.g. 5e-5,1e-4,3e-4: --trials trials at each)")),
     "faults": PaperSuite(
         "faults", "LQR on usb_nylon under injected faults",
         [{**_follow("lqr"), "fault": name, "faults": opts} for name, opts in FAULT_GRID],
