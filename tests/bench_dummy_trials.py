@@ -12,3 +12,10 @@ def dummy_trial(condition: dict, seed: int) -> dict:
             "regrasps": int(rng.integers(1, 4)), "emergency_regrasps": 0,
             "distance_per_regrasp_m": 0.4, "mean_speed_m_s": speed * 0.9,
             "trajectory": [[0.0, 0.0, 0.0], [1.0, 0.1, float(rng.normal(0, 1e-3))]]}
+
+
+def logging_trial(condition: dict, seed: int) -> dict:
+    """``dummy_trial`` that first appends the condition's ``name`` to the file ``log``."""
+    with open(condition["log"], "a", encoding="utf-8") as f:
+        f.write(condition["name"] + "\n")
+    return dummy_trial(condition, seed)

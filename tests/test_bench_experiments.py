@@ -117,3 +117,20 @@ def test_run_reproduces_a_bench_trial(capsys):
     assert ran["ticks"] == trial["ticks"] > 0
     assert ran["followed_fraction"] == trial["followed_fraction"] > 0.0
     assert ran["sim_time_s"] == trial["sim_time_s"]
+
+
+def test_the_costliest_trials_start_first_and_the_records_keep_their_order(tmp_path,
+                                                                           monkeypatch):
+    monkeypatch.syspath_prepend(HERE)
+    log = tmp_path / "order.txt"
+
+    def trial(name: str, cost: float) -> Trial:
+        return Trial("demo", {"name": name, "log": str(log), "speed_m_s": 0.025}, 0,
+                     cost=cost)
+
+    ts = [trial("short", 1.0), trial("long", 2.0), trial("short2", 1.0), trial("mid", 1.5)]
+    assert ts[0].seed == Trial("demo", ts[0].condition, 0).seed  # the cost is no identity
+    out = run_trials(ts, "bench_dummy_trials:logging_trial", tmp_path / "out", jobs=1,
+                     progress=False)
+    assert log.read_text().split() == ["long", "mid", "short", "short2"]
+    assert [r["key"] for r in out] == [t.key for t in ts]

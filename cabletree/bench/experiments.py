@@ -70,11 +70,15 @@ class Trial:
         suite: suite name.
         condition: parameters of the condition, passed to the trial function.
         index: trial number within the condition.
+        cost: relative expected run time (not part of the trial's identity: its seed and
+            key ignore it); the local and dask executors start the costliest trials first,
+            so the last ones to finish are short and no worker idles long at the end.
     """
 
     suite: str
     condition: dict[str, Any] = field(hash=False)
     index: int = 0
+    cost: float = field(default=1.0, compare=False)
 
     @property
     def seed(self) -> int:
@@ -169,7 +173,8 @@ def run_trials(
         raise ConfigError(f"cannot create the results directory: {exc.strerror}",
                           str(out)) from None
     done = _load_done(trial_dir)
-    todo = [t for t in trials if t.key not in done]
+    # costliest first (stable: equal costs keep their order); the records keep ``trials``'s
+    todo = sorted((t for t in trials if t.key not in done), key=lambda t: -t.cost)
     if executor not in ("local", "dask"):
         raise ConfigError(f"unknown executor '{executor}' (local or dask)")
 

@@ -89,6 +89,9 @@ class PaperSuite:
     by: tuple[str, ...] = ("controller", "cable", "speed_m_s")
     notes: list[str] = field(default_factory=list)
     sweep: Sweep | None = None
+    cost: float = 1.0
+    """Relative run time of one trial (:class:`~cabletree.bench.experiments.Trial`'s
+    ``cost``: the costliest start first)."""
 
     @property
     def HELP(self) -> str:  # noqa: N802 - the suite protocol's name
@@ -111,7 +114,8 @@ class PaperSuite:
 
     def trials(self, n: int, args: argparse.Namespace | None = None) -> list[Trial]:
         """The trials of this suite (with ``args``: its sweep option applied)."""
-        return [Trial(self.name, c, i) for c in self.conditions_for(args) for i in range(n)]
+        return [Trial(self.name, c, i, cost=self.cost)
+                for c in self.conditions_for(args) for i in range(n)]
 
     def run(self, args: argparse.Namespace) -> dict[str, Any]:
         """Run (or resume) the suite; write its outputs."""
@@ -259,7 +263,8 @@ SUITES: dict[str, PaperSuite] = {
                "the simulator's judgement that the pin is seated."],
         sweep=Sweep("--clearances", "jack_clearance_m",
                     "radial jack clearances to sweep, metres, comma-separated (default "
-                    "0.0001; e.g. 5e-5,1e-4,3e-4: --trials trials at each)")),
+                    "0.0001; e.g. 5e-5,1e-4,3e-4: --trials trials at each)"),
+        cost=1.5),  # ~75 s simulated against ~50 s for a follow; bench all runs them first
     "faults": PaperSuite(
         "faults", "LQR on usb_nylon under injected faults",
         [{**_follow("lqr"), "fault": name, "faults": opts} for name, opts in FAULT_GRID],
