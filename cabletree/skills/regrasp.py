@@ -166,7 +166,7 @@ class RegraspSkill:
         self._recentre = False
         self._rounds = 1
         self._sensed_y_m = math.inf
-        self._settled_y: deque[float] = deque(maxlen=16)
+        self._settled_y: deque[float] = deque(maxlen=self.config.resettle_frames)
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
@@ -325,7 +325,7 @@ class RegraspSkill:
         return SkillStatus.RUNNING
 
     def _start_resettle(self) -> None:
-        self._settled_y.clear()
+        self._settled_y = deque(maxlen=self.config.resettle_frames)  # the latest readings
         self.follow.reader.poll()
 
     def _resettle(self) -> SkillStatus:
@@ -338,14 +338,12 @@ class RegraspSkill:
         elapsed = self.backend.clock.now() - self._phase_start
         if elapsed < cfg.resettle_s:
             return SkillStatus.RUNNING
-        agreed = (len(self._settled_y) >= cfg.resettle_frames
-                  and np.ptp(list(self._settled_y)[-cfg.resettle_frames:])
-                  <= cfg.resettle_spread_m)
+        agreed = (len(self._settled_y) == cfg.resettle_frames
+                  and np.ptp(self._settled_y) <= cfg.resettle_spread_m)
         if not agreed and elapsed < cfg.resettle_max_s:
             return SkillStatus.RUNNING  # still springing (or its frames unreadable)
         if self._settled_y:
-            recent = list(self._settled_y)[-cfg.resettle_frames:]
-            self._moving_y = float(np.median(recent))
+            self._moving_y = float(np.median(self._settled_y))
             # the round's gain is judged against where the move starts from
             self._sensed_y_m = abs(self._moving_y)
         else:
