@@ -202,3 +202,26 @@ def test_the_gripper_turns_no_further_than_its_bound_when_already_turned():
     backend, _, yaw = _regrasp_turned(-3.0, start_yaw_deg=-6.0)
     assert abs(yaw - 3.0) < 0.6, yaw
     backend.close()
+
+
+def test_the_moving_gripper_squeezes_with_its_full_current_while_the_fixed_one_lets_go():
+    # traced on the stiff HDMI cable: at 600 mA the cable turned in the pads when the fixed
+    # gripper opened; the hand-over holds with the gripper's full current
+    spec = load_cable("usb_nylon")
+    backend = KinematicBackend(spec)
+    ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
+    ctx._skills["tactile.moving"] = SpringingCable(backend, 0.0, 0.0)
+    regrasp = ctx.skill("regrasp")
+    currents: dict[str, set[float]] = {}
+
+    def note_current() -> None:
+        current = backend.moving_gripper.last_current_ma
+        currents.setdefault(regrasp._phase_name, set()).add(current)
+
+    with backend:
+        regrasp.start("regular")
+        status = run_skill(backend, regrasp, 40.0, ctx.config.control_rate_hz, note_current)
+        assert status == SkillStatus.SUCCESS, regrasp.message
+        full = backend.moving_gripper.limits.max_current_ma
+        for phase in ("open fixed", "return", "close fixed"):
+            assert currents[phase] == {full}, (phase, currents[phase])

@@ -64,7 +64,10 @@ class RegraspConfig:
     """Settings of the regrasp (class attributes; override on an instance to tune).
 
     Attributes:
-        hold_current_ma: moving gripper current while carrying the cable back.
+        hold_current_ma: moving gripper current while the fixed gripper lets go and the
+            cable is carried back: the gripper's full current (traced on ``bench cables``,
+            hdmi_rubber, seed 2103035329: at 600 mA the stiff cable turned in the pads from
+            -9 to -31 deg as the fixed gripper opened, and was lost after the regrasp).
         fixed_current_ma: fixed gripper current when pinching.
         grip_current_ma: moving gripper current for the new grasp (as GraspCable's default).
         return_offset_m: TCP x beside the fixed gripper's pad centre when handing over
@@ -116,7 +119,7 @@ class RegraspConfig:
             after three it lay at 60 deg, 15 mm off, and was lost at the next grasp).
     """
 
-    hold_current_ma = 600.0
+    hold_current_ma = 1000.0
     fixed_current_ma = 600.0
     grip_current_ma = 300.0
     return_offset_m = 0.025
