@@ -8,7 +8,13 @@ one by a universal joint (two revolute joints, pitch then yaw, about the node be
 Links cannot separate, so the chain is inextensible by construction (the stretch the ground
 truth reports is ~2e-6, the float32 precision of link states), and the solver only works on
 contacts.
-Cable torsion is not modelled (a round cable's twist does not change its imprint).
+The chain is rigid in torsion: a universal joint passes the turn about the cable's own axis
+on whole. A round cable's twist does not change its imprint, but a real cable twists where
+this one cannot. When the fixed gripper lets go, the sideways lean of a stiff dangling part
+therefore reaches the moving grip whole, as a roll torque. Traced on hdmi_rubber
+(``bench cables``): it turned the cable in the pads by up to 74 deg within 0.5 s. Lumped twist
+joints (a torsion spring at every fifth node) were tried in session 12. They brought all five
+HDMI trials home, but the thin cables' chains went unstable with them, so they are not used.
 
 Bending: a spring torque ``-k (q - q_rest) - c dq`` on every joint with ``k = EI / segment``
 (a discrete elastica), applied as joint torques before every physics step
