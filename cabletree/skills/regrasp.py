@@ -65,7 +65,8 @@ class RegraspConfig:
 
     Attributes:
         hold_current_ma: moving gripper current while the fixed gripper lets go and the
-            cable is carried back: the gripper's full current (traced on ``bench cables``,
+            cable is carried back: 1000 mA, the simulated gripper's full current (a gripper
+            with a lower limit clamps the command to it; traced on ``bench cables``,
             hdmi_rubber, seed 2103035329: at 600 mA the stiff cable turned in the pads from
             -9 to -31 deg as the fixed gripper opened, and was lost after the regrasp).
         fixed_current_ma: fixed gripper current when pinching.
