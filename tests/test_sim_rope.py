@@ -99,3 +99,56 @@ def test_reset_reproduces_a_fresh_backend():
     with SimBackend("usb_nylon", seed=9, tactile=False) as fresh:
         fresh.clock.sleep(0.3)
         assert np.array_equal(after_reset, fresh.rope.link_frames()[0])
+
+
+def _twist_under_torque(spec: CableSpec, torque_nm: float, segment: int) -> float:
+    """Static rotation about the cable's axis of ``segment`` (relative to the clamped first
+    capsule) under ``torque_nm`` about that axis, in zero gravity."""
+    import pybullet as p
+    from scipy.spatial.transform import Rotation
+
+    from cabletree.backends.pybullet.world import PhysicsOptions
+
+    world = World(PhysicsOptions(gravity_m_s2=0.0))
+    rope = Rope(world.client, spec, np.array([0.0, 0.0, 0.5]))
+    link = rope.segment_links[segment]
+
+    def load() -> None:
+        quat = p.getLinkState(rope.body, link, physicsClientId=world.client)[5]
+        axis = Rotation.from_quat(quat).apply([1.0, 0.0, 0.0])
+        p.applyExternalTorque(rope.body, link, (torque_nm * axis).tolist(), p.WORLD_FRAME,
+                              physicsClientId=world.client)
+
+    world.add_pre_step(rope.apply_springs)
+    world.add_pre_step(load)
+    world.step(3000)
+    _, quats = rope.link_frames()
+    relative = Rotation.from_quat(quats[0]).inv() * Rotation.from_quat(quats[segment])
+    world.close()
+    return float(relative.as_rotvec()[0])
+
+
+def test_a_stiff_cable_twists_under_a_torque_as_its_lumped_torsion_springs_say():
+    spec = PRESETS["hdmi_rubber"]
+    world = World()
+    rope = Rope(world.client, spec, np.array([0.0, 0.0, 0.5]))
+    world.close()
+    every = rope.options.twist_every
+    assert len(rope.twist_joints) == (rope.n_segments - 1) // every
+    gj = rope.options.torsion_ratio * spec.bending_stiffness_nm2
+    segment = every * len(rope.twist_joints)  # just after the last twist joint
+    length = len(rope.twist_joints) * every * rope.segment_m  # what those springs stand for
+    torque = 0.3 * gj / length  # 0.3 rad by St Venant, phi = T L / GJ
+    twist = _twist_under_torque(spec, torque, segment)
+    assert twist == pytest.approx(torque * length / gj, rel=0.1)
+
+
+def test_light_cables_stay_rigid_in_torsion():
+    # the light chains went unstable with twist joints (RopeOptions.twist_min_stiffness_nm2)
+    spec = PRESETS["usb_nylon"]
+    world = World()
+    rope = Rope(world.client, spec, np.array([0.0, 0.0, 0.5]))
+    world.close()
+    assert rope.twist_joints == []
+    assert len(rope.pitch_joints) == len(rope.yaw_joints) == rope.n_joints // 2
+    assert abs(_twist_under_torque(spec, 1e-4, rope.n_segments - 1)) < 1e-3

@@ -284,6 +284,9 @@ class SimBackend(Backend):
                 "segment_m": rope.segment_m, "time_step_s": self.world.dt,
                 "solver_iterations": self.world.options.solver_iterations,
                 "bending_stiffness_nm_per_rad": rope.stiffness,
+                "twist_joints": len(rope.twist_joints),
+                "torsion_stiffness_nm_per_rad": rope.twist_stiffness if rope.twist_joints
+                else None,
                 "inertia_scale": rope.inertia_scale,
                 "chain_stretch": self._truth.chain_stretch(),
                 "faults": self.faults.to_json()}
@@ -292,7 +295,8 @@ class SimBackend(Backend):
         rope = self.rope
         n = rope.n_joints
         seg = rope.segment_m
-        n_nodes = n // 2
+        pitch, yaw = np.array(rope.pitch_joints), np.array(rope.yaw_joints)
+        n_nodes = len(pitch)
         s_nodes = (np.arange(n_nodes) + 1) * seg  # arc length of node k
         angles = np.zeros(n)
         tcp = np.array(MOVING_TCP_START)
@@ -305,8 +309,8 @@ class SimBackend(Backend):
             psi = psi0 + twist * s_nodes
             k_node = kappa + rng.normal(0.0, sp.curvature_noise_per_m, n_nodes)
             rest = np.zeros(n)
-            rest[0::2] = k_node * seg * np.cos(psi)
-            rest[1::2] = k_node * seg * np.sin(psi)
+            rest[pitch] = k_node * seg * np.cos(psi)
+            rest[yaw] = k_node * seg * np.sin(psi)
             rope.set_rest_angles(rest)
             angles = rest.copy()
             theta0 = rng.uniform(-sp.grip_angle_rad, sp.grip_angle_rad)
@@ -315,9 +319,9 @@ class SimBackend(Backend):
         pad_end = tcp[0] + SensorGeometry().size_m[0] / 2.0
         start_x = FIXED_GRIPPER_POSE.x - CABLE_TAIL_BEHIND_M
         bend = int(np.searchsorted(start_x + s_nodes, pad_end + 1e-3))
-        angles[: 2 * bend] = 0.0
-        angles[1] = theta0
-        angles[2 * bend] = math.pi / 2.0 - 0.05
+        angles[: pitch[bend]] = 0.0
+        angles[yaw[0]] = theta0
+        angles[pitch[bend]] = math.pi / 2.0 - 0.05
         rope.set_configuration(FIXED_GRIPPER_POSE.position - [CABLE_TAIL_BEHIND_M, 0, 0],
                                np.array([0, 0, 0, 1.0]), angles)
         # TCP over the cable, offset so the cable lies at y0 across the pad
@@ -346,7 +350,9 @@ class SimBackend(Backend):
         tcp_x = self.moving_body.tcp_state()[0][0]
         nodes, _ = rope.link_frames()
         first = int(np.argmax(nodes[1:, 0] > tcp_x + 0.015))
-        for j in (2 * first, 2 * first + 1):
+        if first >= len(rope.pitch_joints):
+            return
+        for j in (rope.pitch_joints[first], rope.yaw_joints[first]):
             if j < rope.n_joints:
                 v = rng.normal(0.0, self.spread.swing_rad_s)
                 p.resetJointState(rope.body, j, states[j][0], states[j][1] + v,

@@ -8,16 +8,21 @@ one by a universal joint (two revolute joints, pitch then yaw, about the node be
 Links cannot separate, so the chain is inextensible by construction (the stretch the ground
 truth reports is ~2e-6, the float32 precision of link states), and the solver only works on
 contacts.
-The chain is rigid in torsion: a universal joint passes the turn about the cable's own axis
-on whole. A round cable's twist does not change its imprint, but a real cable twists where
-this one cannot. When the fixed gripper lets go, the sideways lean of a stiff dangling part
-therefore reaches the moving grip whole, as a roll torque. Traced on hdmi_rubber
-(``bench cables``): it turned the cable in the pads by up to 74 deg within 0.5 s. Lumped twist
-joints (a torsion spring at every fifth node) were tried in session 12. They brought all five
-HDMI trials home, but the thin cables' chains went unstable with them, so they are not used.
+Torsion: a universal joint passes the turn about the cable's own axis on whole, so a chain
+of them is rigid in torsion. A round cable's twist does not change its imprint, but with a
+rigid chain the sideways lean of a stiff dangling part reaches the moving grip whole, as a
+roll torque, once the fixed gripper lets go. Traced on hdmi_rubber (``bench cables``): it
+turned the cable in the pads by up to 74 deg within 0.5 s. Stiff cables (bending stiffness
+>= ``RopeOptions.twist_min_stiffness_nm2``; of the presets, hdmi_rubber) therefore get a third
+revolute joint about the segment's axis at every ``twist_every``-th node, a lumped torsion
+spring ``GJ / (twist_every * segment)`` with ``GJ = torsion_ratio * EI``. The lighter chains
+stay rigid in torsion: with the same joints they went unstable (session 12: usb_rubber while
+settling, usb_nylon as the fixed gripper let go), and their dangling part is too light to
+carry a roll torque that matters.
 
-Bending: a spring torque ``-k (q - q_rest) - c dq`` on every joint with ``k = EI / segment``
-(a discrete elastica), applied as joint torques before every physics step
+Bending: a spring torque ``-k (q - q_rest) - c dq`` on every bending joint with
+``k = EI / segment`` (a discrete elastica), and the same law with the torsion spring and
+``q_rest = 0`` on the twist joints, applied as joint torques before every physics step
 (:meth:`Rope.apply_springs`, registered with the world's pre-step hooks). PyBullet's explicit
 ``PD_CONTROL`` motor computes the same law bit for bit, but its server-side loop cost 0.14 ms
 a step on the 48 joints (half of ``stepSimulation`` in a still scene), against 0.065 ms for
@@ -74,7 +79,20 @@ class RopeOptions:
             at a regrasp, the falling 0.85 m of cable behind the grip pulled on it with more
             than mu * N (over 4 N from 22 g of cable) and tore it out of a 600 mA grip; at 1.0
             the peak stays below 0.6 mu * N.
+        twist_every: on a stiff cable, every this many nodes gets a third revolute joint about
+            the segment's axis: a lumped torsion spring ``GJ / (twist_every * segment)``.
+        twist_min_stiffness_nm2: only cables at least this stiff in bending get the twist
+            joints (of the presets, hdmi_rubber). The lighter chains went unstable with them
+            (measured: usb_rubber while settling, usb_nylon as the fixed gripper let go),
+            and a light cable's dangling part carries too little roll torque for the rigid
+            torsion to matter.
+        torsion_ratio: GJ / EI of the twist springs (0.7: about that of a solid round
+            rubber or PVC jacket, G = E / (2 (1 + nu)) and J = 2 I).
     """
+
+    def __post_init__(self) -> None:
+        if self.twist_every < 1:
+            raise ValueError(f"RopeOptions.twist_every must be >= 1, got {self.twist_every}")
 
     segment_m: float = 0.04
     inertia_scale: float = 30.0
@@ -82,6 +100,9 @@ class RopeOptions:
     joint_damping: float = 2e-6
     intermediate_mass_kg: float = 1e-6
     drag_per_s: float = 1.0
+    twist_every: int = 5
+    twist_min_stiffness_nm2: float = 1e-3
+    torsion_ratio: float = 0.7
 
 
 def along_x(quat, length: float) -> np.ndarray:
@@ -156,22 +177,44 @@ class Rope:
                                   visualFramePosition=[seg / 2.0, 0, 0],
                                   visualFrameOrientation=_Y_TO_X,
                                   rgbaColor=[0.15, 0.15, 0.2, 1], physicsClientId=c)
-        masses, cols, viss, lpos, inpos, parents, axes = [], [], [], [], [], [], []
-        links_per_node = 2
+        masses, cols, viss, lpos, inpos, axes = [], [], [], [], [], []
         n_nodes = self.n_segments - 1 + (1 if self.has_plug else 0)
         plug_col = plug_vis = -1
         if self.has_plug:
             plug_col, plug_vis = self._plug_shapes()
+        twist = self.spec.bending_stiffness_nm2 >= self.options.twist_min_stiffness_nm2
+        every = self.options.twist_every
+        self.pitch_joints: list[int] = []
+        self.yaw_joints: list[int] = []
+        self.twist_joints: list[int] = []
+        self.segment_links = [-1]
+        mid = self.options.intermediate_mass_kg
         for k in range(n_nodes):
             is_plug = self.has_plug and k == n_nodes - 1
-            masses += [self.options.intermediate_mass_kg, self._plug_mass() if is_plug else m]
-            cols += [-1, plug_col if is_plug else col]
-            viss += [-1, plug_vis if is_plug else vis]
-            lpos += [[seg, 0, 0], [0, 0, 0]]
-            com = self.plug_length_m / 2.0 if is_plug else seg / 2.0
-            inpos += [[0, 0, 0], [com, 0, 0]]
-            parents += [links_per_node * k, links_per_node * k + 1]
-            axes += [[0, 1, 0], [0, 0, 1]]
+            # pitch (y) and yaw (z) about the node, then, every few nodes of a stiff cable,
+            # twist about the next segment's axis; the last joint's link is the capsule
+            kinds = ["pitch", "yaw"]
+            if twist and not is_plug and (k + 1) % every == 0:
+                kinds.append("twist")
+            for i, kind in enumerate(kinds):
+                j = len(masses)
+                {"pitch": self.pitch_joints, "yaw": self.yaw_joints,
+                 "twist": self.twist_joints}[kind].append(j)
+                axes.append({"pitch": [0, 1, 0], "yaw": [0, 0, 1], "twist": [1, 0, 0]}[kind])
+                lpos.append([seg, 0, 0] if i == 0 else [0, 0, 0])
+                if i < len(kinds) - 1:
+                    masses.append(mid)
+                    cols.append(-1)
+                    viss.append(-1)
+                    inpos.append([0, 0, 0])
+                    continue
+                masses.append(self._plug_mass() if is_plug else m)
+                cols.append(plug_col if is_plug else col)
+                viss.append(plug_vis if is_plug else vis)
+                inpos.append([self.plug_length_m / 2.0 if is_plug else seg / 2.0, 0, 0])
+                if not is_plug:
+                    self.segment_links.append(j)
+        parents = list(range(len(masses)))  # link j hangs from link j - 1 (0: the base)
         nl = len(masses)
         self.body = p.createMultiBody(
             baseMass=0.0 if self.fixed_base else m, baseCollisionShapeIndex=col,
@@ -184,9 +227,13 @@ class Rope:
             linkJointAxis=axes, physicsClientId=c)
         self.n_joints = nl
         self.joints = list(range(nl))
-        # segment i (i >= 1) is link 2i - 1; the plug (if any) is the last link
-        self.segment_links = [-1] + [2 * k + 1 for k in range(self.n_segments - 1)]
         self.plug_link = nl - 1 if self.has_plug else None
+        self.twist_stiffness = (self.options.torsion_ratio * self.spec.bending_stiffness_nm2
+                                / (every * seg))
+        gains = np.full(nl, self.stiffness)
+        gains[self.twist_joints] = self.twist_stiffness
+        self._gains = gains.tolist()
+        self._dampings = (gains * self.options.damping_ratio).tolist()
         p.setJointMotorControlArray(self.body, self.joints, p.VELOCITY_CONTROL,
                                     forces=[0.0] * nl, physicsClientId=c)
         # the cable touches only the gripper pads and the jack (no self-contact: it would
@@ -201,8 +248,9 @@ class Rope:
         dyn = {"lateralFriction": mu, "linearDamping": drag, "angularDamping": drag,
                "jointDamping": self.options.joint_damping, "physicsClientId": c}
         p.changeDynamics(self.body, -1, localInertiaDiagonal=[i_axial, i_trans, i_trans], **dyn)
+        bodies = set(self.segment_links) | ({self.plug_link} - {None})
         for j in range(nl):
-            if j % 2 == 0:
+            if j not in bodies:
                 p.changeDynamics(self.body, j, localInertiaDiagonal=[1e-12] * 3, **dyn)
             elif j == self.plug_link:
                 mp = self._plug_mass()
@@ -243,7 +291,8 @@ class Rope:
     # ------------------------------------------------------------------ dynamics
 
     def set_rest_angles(self, angles: np.ndarray) -> None:
-        """The joint angles of the cable's natural shape (pitch, yaw per node)."""
+        """The joint angles of the cable's natural shape, one per joint (the bends at node k
+        are joints ``pitch_joints[k]`` and ``yaw_joints[k]``)."""
         a = np.asarray(angles, float).reshape(self.n_joints)
         self.rest_angles = a.copy()
         self._rest_list = a.tolist()
@@ -252,9 +301,9 @@ class Rope:
         """Apply this step's bending torques ``k (q_rest - q) - c dq`` (call before every
         physics step: :meth:`cabletree.backends.pybullet.world.World.add_pre_step`)."""
         c = self.client
-        k, d = self.stiffness, self.damping
         st = p.getJointStates(self.body, self.joints, physicsClientId=c)
-        forces = [k * (q0 - s[0]) - d * s[1] for s, q0 in zip(st, self._rest_list, strict=True)]
+        forces = [k * (q0 - s[0]) - d * s[1] for s, q0, k, d
+                  in zip(st, self._rest_list, self._gains, self._dampings, strict=True)]
         p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=forces,
                                     physicsClientId=c)
 
