@@ -302,8 +302,13 @@ class Rope:
         physics step: :meth:`cabletree.backends.pybullet.world.World.add_pre_step`)."""
         c = self.client
         st = p.getJointStates(self.body, self.joints, physicsClientId=c)
-        forces = [k * (q0 - s[0]) - d * s[1] for s, q0, k, d
-                  in zip(st, self._rest_list, self._gains, self._dampings, strict=True)]
+        if self.twist_joints:
+            forces = [k * (q0 - s[0]) - d * s[1] for s, q0, k, d
+                      in zip(st, self._rest_list, self._gains, self._dampings, strict=True)]
+        else:  # one gain for every joint: the cheaper loop (this runs every physics step)
+            k, d = self.stiffness, self.damping
+            forces = [k * (q0 - s[0]) - d * s[1] for s, q0 in zip(st, self._rest_list,
+                                                                    strict=True)]
         p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=forces,
                                     physicsClientId=c)
 
