@@ -256,7 +256,8 @@ def collect(cable: str, settings: CollectSettings, command: str = "",
     stroke (:func:`follow_stroke`) until the workspace bound, the about-to-fall check or the
     time limit, and log the perception estimates, never the truth, as the model's data. The
     simulator's true state at each frame is stored beside them (``truth_state``) for judging
-    perception only; fitting never reads it.
+    perception, and for ``fit``'s diagnostic ``r2_truth`` (the same fit on the truth); the
+    fitted model never reads it.
 
     Args:
         cable: preset name or cable file.
@@ -437,7 +438,10 @@ def fit_data_file(data_path: str | Path, *, split: str = "trajectory", seed: int
         command: the command line to record in the model.
 
     Returns:
-        ``(model, report)``: the model and the JSON-able metrics.
+        ``(model, report)``: the model and the JSON-able metrics. With a ``truth_state``
+        array in the file (sim data), ``report["r2_truth"]`` is the validation R^2 of the
+        same fit on the true state: a diagnostic of the linear model's own limit; the model
+        is always fitted on the estimates.
     """
     data = read_data_file(data_path)
     valid = data.get("valid")
@@ -463,6 +467,13 @@ def fit_data_file(data_path: str | Path, *, split: str = "trajectory", seed: int
         "split": fit.split,
         "derivative": fit.derivative,
     }
+    if "truth_state" in data and data["truth_state"].shape == data["state"].shape:
+        # A diagnostic, never the model: the same fit on the simulator's true state tells a
+        # perception limit (R^2 higher on the truth) from one of the linear model itself.
+        truth = fit_linear_model(data["truth_state"], data["phi"], data["trajectory"],
+                                 data["dt_s"], valid=valid, split=split, seed=seed,
+                                 window=window)
+        report["r2_truth"] = truth.r2
     from cabletree import __version__
 
     metadata = {
@@ -585,6 +596,9 @@ def _run_fit(args: argparse.Namespace) -> int:
     print(f"model of '{model.cable}' from {args.data}: {report['n_train']} training / "
           f"{report['n_val']} validation samples (split by {report['split']})")
     print("validation R^2: " + ", ".join(f"{s} {report['r2'][s]:.3f}" for s in STATE_NAMES))
+    if "r2_truth" in report:
+        print("the same fit on the sim's true state (diagnostic): "
+              + ", ".join(f"{s} {report['r2_truth'][s]:.3f}" for s in STATE_NAMES))
     print("K = " + np.array2string(model.K[0], precision=4) +
           f"; closed-loop max Re(eig) = {report['closed_loop_eigenvalues_real_max']:.3f} 1/s"
           + (" (stable)" if model.is_stable() else " (NOT stable)"))

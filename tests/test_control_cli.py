@@ -131,3 +131,22 @@ def test_collect_refuses_bad_arguments(tmp_path, capsys):
     assert "--speed" in capsys.readouterr().err
     assert main(["collect", "--noise-hold", "0", "--out", str(tmp_path / "d.npz")]) == 2
     assert "--noise-hold" in capsys.readouterr().err
+
+
+def test_fit_reports_the_same_fit_on_the_true_state_but_models_the_estimates(tmp_path,
+                                                                              capsys):
+    x, u, t = synthetic()
+    noisy = x + np.random.default_rng(5).normal(0.0, 3.0 * x.std(axis=0), x.shape)
+    path = tmp_path / "sim.npz"
+    np.savez(path, state=noisy, truth_state=x, phi=u, trajectory=t,
+             valid=np.ones(len(x), bool), dt_s=DT, cable="usb_nylon")
+    assert main(["fit", str(path), "--out", str(tmp_path / "m.json"), "--json"]) == 0
+    with_truth = json.loads(capsys.readouterr().out)
+    assert min(with_truth["r2_truth"].values()) > 0.8  # the plant is linear
+    assert max(with_truth["r2"].values()) < 0.5  # the estimates are mostly noise
+    np.savez(path, state=noisy, phi=u, trajectory=t, valid=np.ones(len(x), bool), dt_s=DT,
+             cable="usb_nylon")
+    assert main(["fit", str(path), "--out", str(tmp_path / "m2.json"), "--json"]) == 0
+    without = json.loads(capsys.readouterr().out)
+    assert "r2_truth" not in without
+    assert without["K"] == with_truth["K"]  # the truth never reaches the model
