@@ -221,6 +221,44 @@ def test_bench_speed_cli_prints_json(capsys):
     assert out["max_chain_stretch"] < 0.01
 
 
+@pytest.mark.parametrize("option, value, says", [
+    ("--time-step", "-0.001", "--time-step"),   # would never advance the clock
+    ("--time-step", "0.5", "--time-step"),
+    ("--solver-iterations", "0", "--solver-iterations"),
+    ("--duration", "0", "--duration"),
+    ("--speed", "-0.02", "--speed"),
+    ("--repeats", "0", "--repeats"),
+])
+def test_bench_speed_cli_refuses_bad_options_with_exit_2(capsys, option, value, says):
+    from cabletree.cli import main
+
+    assert main(["bench", "speed", "--no-tactile", "--duration", "0.1", option, value]) == 2
+    err = capsys.readouterr().err
+    assert says in err and value in err and "Traceback" not in err
+
+
+def test_bench_speed_solver_iterations_reach_the_world(capsys):
+    from cabletree.cli import main
+
+    args = ["bench", "speed", "--duration", "0.2", "--no-tactile", "--json"]
+    assert main([*args, "--solver-iterations", "7"]) == 0
+    assert json.loads(capsys.readouterr().out)["solver_iterations"] == 7
+    assert main(args) == 0
+    assert json.loads(capsys.readouterr().out)["solver_iterations"] == 20
+
+
+def test_physics_options_refuse_a_step_that_cannot_advance():
+    from cabletree.backends.pybullet.world import PhysicsOptions
+    from cabletree.errors import ConfigError
+
+    for bad in ({"time_step_s": 0.0}, {"time_step_s": float("nan")},
+                {"solver_iterations": 0}, {"solver_iterations": 2.5},
+                {"gravity_m_s2": -9.81}):
+        with pytest.raises(ConfigError):
+            PhysicsOptions(**bad)
+    assert PhysicsOptions(time_step_s=0.002, solver_iterations=5).solver_iterations == 5
+
+
 def test_fixed_gripper_takes_the_cable_when_its_fingers_reach_it(sim):
     sim.reset(0)
     body = sim.fixed_body

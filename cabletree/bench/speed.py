@@ -14,6 +14,10 @@ import argparse
 import statistics
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from cabletree.backends.pybullet.world import PhysicsOptions
 
 __all__ = ["HELP", "MEASUREMENTS", "configure", "run", "summarise"]
 
@@ -30,18 +34,50 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="following speed, m/s (default 0.025)")
     parser.add_argument("--time-step", type=float, default=1e-3,
                         help="physics step, s (default 0.001)")
+    parser.add_argument("--solver-iterations", type=int, default=None,
+                        help="constraint solver iterations per step (default: the "
+                             "simulator's, PhysicsOptions.solver_iterations)")
     parser.add_argument("--repeats", type=int, default=1,
                         help="run the physics episode N times, report the median (default 1)")
     parser.add_argument("--no-tactile", action="store_true",
                         help="skip the tactile rendering time and the episode with sensors")
 
 
+def check_options(args: argparse.Namespace) -> None:
+    """Refuse nonsensical options before any episode runs.
+
+    Raises:
+        ConfigError: naming the option (a step <= 0 would never advance the clock).
+    """
+    from cabletree.errors import ConfigError
+
+    for name in ("duration", "speed"):
+        value = getattr(args, name)
+        if not (value > 0):
+            raise ConfigError(f"--{name} must be > 0, got {value}")
+    if args.repeats < 1:
+        raise ConfigError(f"--repeats must be >= 1, got {args.repeats}")
+    try:
+        _physics_options(args)
+    except ConfigError as exc:
+        option = {"time_step_s": "--time-step", "solver_iterations": "--solver-iterations"}
+        raise ConfigError(f"{option.get(exc.field or '', 'physics')}: {exc.message}") from None
+
+
+def _physics_options(args: argparse.Namespace) -> PhysicsOptions:
+    """The solver settings the options ask for (the simulator's defaults otherwise)."""
+    from cabletree.backends.pybullet.world import PhysicsOptions
+
+    if args.solver_iterations is None:
+        return PhysicsOptions(time_step_s=args.time_step)
+    return PhysicsOptions(time_step_s=args.time_step, solver_iterations=args.solver_iterations)
+
+
 def _physics_episode(args: argparse.Namespace) -> dict:
     from cabletree.backends.base import Rate
     from cabletree.backends.pybullet import SimBackend
-    from cabletree.backends.pybullet.world import PhysicsOptions
 
-    physics = PhysicsOptions(time_step_s=args.time_step)
+    physics = _physics_options(args)
     with SimBackend(args.cable, seed=args.seed, tactile=False, randomise=False,
                     physics=physics) as sim:
         arm, clock, truth = sim.arm, sim.clock, sim.truth
@@ -79,6 +115,7 @@ def _physics_episode(args: argparse.Namespace) -> dict:
             "real_time_factor_cpu": clock.now() / cpu,
             "steps_per_s": steps / wall,
             "time_step_s": sim.world.dt,
+            "solver_iterations": sim.world.options.solver_iterations,
             "segments": sim.rope.n_segments,
             "max_chain_stretch": max_stretch,
             "mean_normal_force_n": sum(normal) / max(len(normal), 1),
@@ -122,7 +159,8 @@ def measure_tactile(args: argparse.Namespace) -> dict:
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        with SimBackend(args.cable, seed=args.seed, randomise=False) as sim:
+        with SimBackend(args.cable, seed=args.seed, randomise=False,
+                        physics=_physics_options(args)) as sim:
             arm, clock, sensors = sim.arm, sim.clock, list(sim.sensors.values())
             rate = Rate(clock, 125.0)
             x0 = arm.tcp_pose().x
@@ -157,6 +195,7 @@ MEASUREMENTS: list[Callable[[argparse.Namespace], dict]] = [measure_physics, mea
 
 def run(args: argparse.Namespace) -> dict:
     """Run every measurement and merge their figures."""
+    check_options(args)
     result: dict = {"suite": "speed", "seed": args.seed}
     for measure in MEASUREMENTS:
         result.update(measure(args))

@@ -16,9 +16,12 @@ from dataclasses import dataclass
 
 import pybullet as p
 
-from cabletree.errors import BackendError
+from cabletree.errors import BackendError, ConfigError
 
-__all__ = ["PhysicsOptions", "World", "gui_available"]
+__all__ = ["MAX_TIME_STEP_S", "PhysicsOptions", "World", "gui_available"]
+
+MAX_TIME_STEP_S = 0.01
+"""The longest physics step accepted: the rope chain is unstable well before (DESIGN §5)."""
 
 
 @dataclass(frozen=True)
@@ -35,13 +38,34 @@ class PhysicsOptions:
 
     Args:
         time_step_s: physics step.
-        solver_iterations: constraint solver iterations per step.
+        solver_iterations: constraint solver iterations per step. Measured on the bench
+            (session 15): 15 instead of 20 runs the scripted following episode 10-20 %
+            faster, but ``bench all`` then lost one open-loop-with-regrasps, one P and one
+            insertion trial (the grip holds with a little less normal force), so 20 stays.
         gravity_m_s2: gravity along -z.
+
+    Raises:
+        ConfigError: a step outside (0, :data:`MAX_TIME_STEP_S`], fewer than one
+            iteration, or a negative gravity.
     """
 
     time_step_s: float = 1e-3
     solver_iterations: int = 20
     gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        # a step <= 0 never advances the sim clock (a run would hang), and PyBullet takes
+        # a non-positive iteration count without complaint
+        if not (0.0 < self.time_step_s <= MAX_TIME_STEP_S):
+            raise ConfigError(f"physics time step must be in (0, {MAX_TIME_STEP_S}] s, got "
+                              f"{self.time_step_s}", field="time_step_s")
+        if isinstance(self.solver_iterations, bool) or not isinstance(
+                self.solver_iterations, int) or self.solver_iterations < 1:
+            raise ConfigError(f"solver iterations must be an integer >= 1, got "
+                              f"{self.solver_iterations!r}", field="solver_iterations")
+        if not (self.gravity_m_s2 >= 0.0):
+            raise ConfigError(f"gravity must be >= 0 m/s^2, got {self.gravity_m_s2}",
+                              field="gravity_m_s2")
 
 
 def gui_available() -> bool:
