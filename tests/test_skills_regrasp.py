@@ -225,3 +225,62 @@ def test_the_moving_gripper_squeezes_with_its_full_current_while_the_fixed_one_l
         full = backend.moving_gripper.limits.max_current_ma
         for phase in ("open fixed", "return", "close fixed"):
             assert currents[phase] == {full}, (phase, currents[phase])
+
+
+def _handover_of_a_turned_cable(theta_deg: float, retries: int
+                                ) -> tuple[KinematicBackend, SkillStatus, str, list[str]]:
+    """A regular regrasp of a centred cable at ``theta_deg`` on the moving pad, whose fixed
+    jaws catch the cable only where its line crosses their centre within 3 mm."""
+    spec = load_cable("usb_nylon")
+    backend = KinematicBackend(spec, start_pose=Pose(0.3, 0.0, 0.3))
+    ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
+    reader = TurnedCable(math.radians(theta_deg))
+    ctx._skills["tactile.moving"] = reader
+    reader.poll()
+    regrasp = ctx.skill("regrasp")
+    regrasp.config.handover_retries = retries
+    fixed_pose = backend.landmarks()["fixed_gripper"]
+    phases: list[str] = []
+
+    def jaws_see_the_cable_line() -> None:
+        if not phases or phases[-1] != regrasp._phase_name:
+            phases.append(regrasp._phase_name)
+        fingers = backend.fixed_gripper
+        if fingers.width() <= spec.diameter_m + 1e-6:
+            return  # closed: what it holds stays held
+        tcp = backend.arm.tcp_pose()
+        line_y = tcp.y + (fixed_pose.x - tcp.x) * math.tan(math.radians(theta_deg))
+        backend._fixed.object_width_m = (spec.diameter_m if abs(line_y - fixed_pose.y) < 0.003
+                                         else 0.0)
+
+    with backend:
+        regrasp.start("regular")
+        status = run_skill(backend, regrasp, 40.0, ctx.config.control_rate_hz,
+                           jaws_see_the_cable_line)
+    return backend, status, regrasp.message, phases
+
+
+def test_a_handover_that_misses_the_fixed_jaws_moves_the_cable_line_onto_them_and_closes_again():
+    # at 30 deg the cable leaves the pad 25 mm before the fixed jaws 14 mm to the side
+    backend, status, message, phases = _handover_of_a_turned_cable(30.0, retries=1)
+    assert status == SkillStatus.SUCCESS, message
+    assert phases.count("close fixed") == 2 and "re-place" in phases, phases
+    assert phases.index("reopen fixed") < phases.index("re-place"), phases
+    # the TCP stands where the cable's line runs through the fixed pad's centre
+    fixed_pose = backend.landmarks()["fixed_gripper"]
+    tcp = backend.arm.tcp_pose()
+    line_y = tcp.y + (fixed_pose.x - tcp.x) * math.tan(math.radians(30.0))
+    assert abs(line_y - fixed_pose.y) < 1e-3, line_y
+    assert backend.fixed_gripper.width() > backend.cable.diameter_m / 2
+
+
+def test_without_retries_a_missed_handover_fails_in_the_close():
+    _, status, message, phases = _handover_of_a_turned_cable(30.0, retries=0)
+    assert status == SkillStatus.FAILURE
+    assert "close fixed" in message and "re-place" not in phases, message
+
+
+def test_a_straight_cable_is_handed_over_at_once():
+    _, status, message, phases = _handover_of_a_turned_cable(0.0, retries=1)
+    assert status == SkillStatus.SUCCESS, message
+    assert "re-place" not in phases and phases.count("close fixed") == 1, phases

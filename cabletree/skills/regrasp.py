@@ -118,6 +118,13 @@ class RegraspConfig:
             reading after the release; near the cable's end the opened fingers dragged the
             short, light remainder along and turned it: each round left it further off, and
             after three it lay at 60 deg, 15 mm off, and was lost at the next grasp).
+        handover_retries: when the fixed gripper closes on nothing, open it again, move so
+            that the cable's line (the moving sensor's y and theta) crosses the fixed pad's
+            centre, and close again, this many times (traced on ``bench cables``,
+            usb_rubber, seed 1334266808: a cable at -40 deg on the pad left it 10 mm to the
+            side of the fixed jaws, the regrasp failed, and the follow then carried the
+            unanchored cable along for 54 s to the workspace bound).
+        max_handover_shift_m: the retry's sideways move at most.
     """
 
     hold_current_ma = 1000.0
@@ -139,6 +146,8 @@ class RegraspConfig:
     straighten_above_rad = math.radians(1.0)
     max_straighten_rad = math.radians(6.0)
     straighten_kinds: tuple[str, ...] = ("emergency",)
+    handover_retries = 1
+    max_handover_shift_m = 0.03
 
 
 class RegraspSkill:
@@ -174,6 +183,7 @@ class RegraspSkill:
         self._stalled = False
         self._end_near = False
         self._last_slid: float | None = None
+        self._handovers_left = 0
         self.stuck = False
         """A regular regrasp was refused for want of progress: following cannot go on (the
         arm is at its bound and the cable cannot be fed on)."""
@@ -235,6 +245,7 @@ class RegraspSkill:
         self._index = -1
         self._rounds = 1
         self._sensed_y_m = math.inf
+        self._handovers_left = cfg.handover_retries
         self._advance()
 
     def step(self) -> SkillStatus:
@@ -258,6 +269,8 @@ class RegraspSkill:
             return SkillStatus.FAILURE
         name, _, stepper = self._phases[self._index]
         status = stepper()
+        if status == SkillStatus.FAILURE and name == "close fixed" and self._retry_handover():
+            return SkillStatus.RUNNING
         if status == SkillStatus.FAILURE:
             detail = getattr(self._owner(name), "message", "")
             self.stop()
@@ -292,8 +305,9 @@ class RegraspSkill:
         return self._phases[self._index][0] if 0 <= self._index < len(self._phases) else "-"
 
     def _owner(self, phase: str) -> object:
-        return {"return": self.motion, "re-centre": self.motion,
-                "open fixed": self.fixed, "close fixed": self.fixed}.get(phase, self.moving)
+        return {"return": self.motion, "re-centre": self.motion, "re-place": self.motion,
+                "open fixed": self.fixed, "reopen fixed": self.fixed,
+                "close fixed": self.fixed}.get(phase, self.moving)
 
     def _advance(self) -> None:
         self._index += 1
@@ -362,6 +376,57 @@ class RegraspSkill:
         tcp = self.backend.arm.tcp_pose()
         target = Pose(tcp.x, tcp.y + self._moving_y, tcp.z, tcp.rx, tcp.ry, tcp.rz)
         self.motion.start_move(target, speed_m_s=0.01, tolerance_m=1e-4, timeout_s=5.0)
+
+    def _retry_handover(self) -> bool:
+        """The fixed gripper closed on nothing: open it, move the moving gripper sideways
+        so that the cable's line crosses the fixed pad's centre, and close it again.
+
+        Returns:
+            Whether a retry started (retries left and a readable cable in the moving pad).
+        """
+        if self._handovers_left <= 0:
+            return False
+        est = self.follow.reader.poll() or self.follow.reader.latest
+        if not (est.valid and abs(est.y) < MAX_PLAUSIBLE_Y_M and math.isfinite(est.theta)):
+            return False
+        self._handovers_left -= 1
+        tcp = self.backend.arm.tcp_pose()
+        shift = self._handover_shift(tcp, est.y, est.theta)
+        target = Pose(tcp.x, tcp.y + shift, tcp.z, tcp.rx, tcp.ry, tcp.rz)
+        cfg = self.config
+        retry = [
+            ("reopen fixed", lambda: self.fixed.start_open(settle_s=0.05), self.fixed.step),
+            ("re-place", lambda: self.motion.start_move(target, speed_m_s=cfg.move_speed_m_s,
+                                                        timeout_s=5.0),
+             self.motion.step),
+        ]
+        # the phases from "close fixed" on, after the retry's own
+        rest = self._phases[self._index:]
+        self._phases = self._phases[:self._index] + retry + rest
+        self._index -= 1
+        self._advance()
+        return True
+
+    def _handover_shift(self, tcp: Pose, y_m: float, theta_rad: float) -> float:
+        """The sideways TCP move (world y, metres) that puts the cable's line, as the moving
+        sensor sees it (offset ``y_m``, angle ``theta_rad`` to sensor X), through the fixed
+        pad's centre, at most ``max_handover_shift_m``.
+
+        Args:
+            tcp: the moving gripper's TCP pose.
+            y_m: the measured cable offset.
+            theta_rad: the measured cable angle.
+
+        Returns:
+            The shift along world y.
+        """
+        yaw = Rotation.from_rotvec([tcp.rx, tcp.ry, tcp.rz]).as_euler("ZXY")[0]
+        px = tcp.x - y_m * math.sin(yaw)  # the cable's point at the moving pad's centre
+        py = tcp.y + y_m * math.cos(yaw)
+        world = cable_theta(tcp, theta_rad, self.fixed_pose)
+        line_y = py + (self.fixed_pose.x - px) * math.tan(world)  # where it crosses the jaws
+        limit = self.config.max_handover_shift_m
+        return float(np.clip(self.fixed_pose.y - line_y, -limit, limit))
 
     def _straightening_turn(self, tcp: Pose, theta_rad: float) -> float:
         """The turn about the vertical (radians, counter-clockwise seen from above) that
