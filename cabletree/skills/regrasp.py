@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cabletree.control.pose import cable_theta
+from cabletree.control.pose import cable_point_world, cable_theta
 from cabletree.skills.context import SkillStatus, register_skill
 from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER, MAX_PLAUSIBLE_Y_M
 from cabletree.types import Pose
@@ -420,9 +420,7 @@ class RegraspSkill:
         Returns:
             The shift along world y.
         """
-        yaw = Rotation.from_rotvec([tcp.rx, tcp.ry, tcp.rz]).as_euler("ZXY")[0]
-        px = tcp.x - y_m * math.sin(yaw)  # the cable's point at the moving pad's centre
-        py = tcp.y + y_m * math.cos(yaw)
+        px, py, _ = cable_point_world(tcp, y_m)
         world = cable_theta(tcp, theta_rad, self.fixed_pose)
         line_y = py + (self.fixed_pose.x - px) * math.tan(world)  # where it crosses the jaws
         limit = self.config.max_handover_shift_m

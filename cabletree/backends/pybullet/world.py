@@ -21,7 +21,8 @@ from cabletree.errors import BackendError, ConfigError
 __all__ = ["MAX_TIME_STEP_S", "PhysicsOptions", "World", "gui_available"]
 
 MAX_TIME_STEP_S = 0.01
-"""The longest physics step accepted: the rope chain is unstable well before (DESIGN §5)."""
+"""The longest physics step accepted, ten times the default (the measured rope frontier in
+README.md stops at 2.5 ms)."""
 
 
 @dataclass(frozen=True)
