@@ -48,11 +48,12 @@ def test_sim_workspace_contains_fixed_gripper_neighbourhood_and_the_travel():
 
 
 def test_clock_advances_in_physics_steps(sim):
+    dt = sim.world.dt
     t0 = sim.clock.now()
-    sim.clock.sleep_until(t0 + 0.0105)
-    assert sim.clock.now() == pytest.approx(t0 + 0.011, abs=1e-12)
+    sim.clock.sleep_until(t0 + 10.5 * dt)  # rounds up to whole steps
+    assert sim.clock.now() == pytest.approx(t0 + 11 * dt, abs=1e-12)
     sim.clock.sleep_until(t0)  # in the past: no step
-    assert sim.clock.now() == pytest.approx(t0 + 0.011, abs=1e-12)
+    assert sim.clock.now() == pytest.approx(t0 + 11 * dt, abs=1e-12)
 
 
 def test_tcp_follows_velocity_commands_with_an_acceleration_ramp(sim):
@@ -219,6 +220,8 @@ def test_bench_speed_cli_prints_json(capsys):
     assert out["real_time_factor"] > 0 and out["steps_per_s"] > 0
     assert out["sim_time_s"] == pytest.approx(0.5, abs=0.01)
     assert out["max_chain_stretch"] < 0.01
+    assert out["grip_contact_checked_steps"] == 2000  # 1 s of sliding, two pads, 1 ms steps
+    assert out["grip_contact_lost_steps"] == 0
 
 
 @pytest.mark.parametrize("option, value, says", [

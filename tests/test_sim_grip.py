@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 
 import numpy as np
@@ -10,7 +11,8 @@ import pytest
 from cabletree.backends.pybullet import SimBackend
 from cabletree.backends.pybullet.gripper import MovingGripperBody, ServoOptions
 from cabletree.backends.pybullet.rope import Rope
-from cabletree.backends.pybullet.world import World
+from cabletree.backends.pybullet.world import PhysicsOptions, World
+from cabletree.bench.speed import CONTINUITY_SLIDE_S, measure_grip_continuity
 from cabletree.cables import PRESETS
 from cabletree.types import SensorGeometry
 
@@ -85,3 +87,15 @@ def test_sliding_friction_matches_mu_times_normal_force(cable):
         mu_eff = float(np.median(-np.asarray(fx) / np.asarray(normal)))
         assert abs(mu_eff - spec.friction) <= 0.1 * spec.friction, \
             f"{cable}: sliding friction {mu_eff:.3f} vs mu {spec.friction}"
+
+
+@pytest.mark.parametrize("cable", ["usb_rubber", "headphone", "usb_nylon"])
+def test_closed_grip_touches_the_cable_at_every_physics_step_while_sliding(cable):
+    # measured at 2 ms steps: usb_rubber's lower pad lost its contact on 8 of 1000 pad-steps
+    # (the finger then closed 0.3 mm unopposed in one step); at the default 1 ms, none
+    dt = PhysicsOptions().time_step_s
+    args = argparse.Namespace(cable=cable, seed=0, speed=0.025, time_step=dt,
+                              solver_iterations=None)
+    out = measure_grip_continuity(args)
+    assert out["grip_contact_checked_steps"] == 2 * round(CONTINUITY_SLIDE_S / dt)
+    assert out["grip_contact_lost_steps"] == 0, f"{cable}: {out}"

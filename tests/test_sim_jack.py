@@ -27,7 +27,8 @@ def _push_pin(offset_m: float, clearance_m: float = 1e-4, radius_m: float = 0.00
     hold = p.createConstraint(pin, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
                               start.tolist(), physicsClientId=c)
     p.changeConstraint(hold, maxForce=3.0, physicsClientId=c)
-    for k in range(1200):  # 1.2 s at 2 cm/s: 24 mm of travel, the bore is 16 mm deep
+    # 1.2 s at 2 cm/s: 24 mm of travel, the bore is 16 mm deep
+    for k in range(round(1.2 / world.dt)):
         goal = start - [0.0, 0.0, min(0.02 * k * world.dt, 0.022)]
         p.changeConstraint(hold, goal.tolist(), maxForce=3.0, physicsClientId=c)
         world.step()

@@ -34,9 +34,9 @@ def _sim_tip_deflection(spec: CableSpec) -> tuple[float, float]:
     """Static tip deflection of the rope clamped at its first capsule's middle (where the
     fixed gripper's pad centre holds it), and the free length from that clamp."""
     world = World()
-    rope = Rope(world.client, spec, np.array([0.0, 0.0, 0.5]))
+    rope = Rope(world.client, spec, np.array([0.0, 0.0, 0.5]), time_step_s=world.dt)
     world.add_pre_step(rope.apply_springs)
-    world.step(4000)  # 4 s: the bending damping settles the oscillation
+    world.step(round(4.0 / world.dt))  # 4 s: the bending damping settles the oscillation
     nodes, _ = rope.link_frames()
     deflection = float(0.5 - nodes[-1][2])
     world.close()

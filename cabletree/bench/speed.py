@@ -189,7 +189,51 @@ def measure_tactile(args: argparse.Namespace) -> dict:
     }
 
 
-MEASUREMENTS: list[Callable[[argparse.Namespace], dict]] = [measure_physics, measure_tactile]
+CONTINUITY_SLIDE_S = 1.0
+"""Sim seconds of sliding over which :func:`measure_grip_continuity` checks every step."""
+
+
+def measure_grip_continuity(args: argparse.Namespace) -> dict:
+    """Whether the closed grip keeps its contact with the cable at every physics step.
+
+    The nominal cable, both grippers closed, the moving gripper sliding +x at ``--speed`` for
+    :data:`CONTINUITY_SLIDE_S` after a 0.2 s settle; before every step, each moving pad is
+    checked for a contact point with the cable. A pad without one for a step lets its finger
+    close unopposed for that step (measured at 2 ms steps: 0.3 mm, then pushed back over the
+    next steps: the grip chatters). Not timed: these checks are outside the RTF.
+
+    Returns:
+        ``grip_contact_lost_steps`` (pad-steps without a contact point) and
+        ``grip_contact_checked_steps`` (pad-steps checked: two per step).
+    """
+    from cabletree.backends.base import Rate
+    from cabletree.backends.pybullet import SimBackend
+
+    with SimBackend(args.cable, seed=args.seed, tactile=False, randomise=False,
+                    physics=_physics_options(args)) as sim:
+        arm, clock, truth = sim.arm, sim.clock, sim.truth
+        rate = Rate(clock, 125.0)
+        counts = {"lost": 0, "checked": 0, "on": False}
+
+        def check() -> None:
+            if counts["on"]:
+                touching = truth.pads_touching()
+                counts["checked"] += len(touching)
+                counts["lost"] += sum(not t for t in touching)
+
+        sim.world.add_pre_step(check)
+        t_start = clock.now()
+        while clock.now() < t_start + 0.2 + CONTINUITY_SLIDE_S:
+            counts["on"] = clock.now() >= t_start + 0.2
+            arm.set_tcp_velocity([args.speed, 0, 0, 0, 0, 0], 0.016)
+            rate.sleep()
+    return {"grip_contact_lost_steps": int(counts["lost"]),
+            "grip_contact_checked_steps": int(counts["checked"])}
+
+
+MEASUREMENTS: list[Callable[[argparse.Namespace], dict]] = [measure_physics,
+                                                           measure_grip_continuity,
+                                                           measure_tactile]
 """Each returns a dict merged into the suite's result."""
 
 
@@ -215,6 +259,8 @@ def summarise(result: dict) -> str:
         f"force {result['mean_normal_force_n']:.2f} N, sliding friction "
         f"{result['friction_measured']:.3f} (mu {result['friction_mu']}), followed "
         f"{result['followed_fraction']:.2f}",
+        f"grip contact lost on {result['grip_contact_lost_steps']} of "
+        f"{result['grip_contact_checked_steps']} pad-steps while sliding",
     ]
     for key, value in result.items():
         if key.startswith("tactile_") or key.endswith("_with_tactile"):

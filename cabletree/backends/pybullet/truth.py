@@ -144,6 +144,19 @@ class GroundTruth:
             out.append(float(sum(cp[9] for cp in cps)))
         return out[0], out[1]
 
+    def pads_touching(self) -> tuple[bool, bool]:
+        """Whether the moving gripper's lower and upper pad each have a contact point with the
+        cable after the last physics step (a closed grip that chatters loses them for steps).
+
+        Returns:
+            ``(lower, upper)``.
+        """
+        body = self.scene.moving_body
+        c = self.scene.world.client
+        return tuple(bool(p.getContactPoints(body.body, self.scene.rope.body, link,
+                                             physicsClientId=c))
+                     for link in (body.LOWER, body.UPPER))  # type: ignore[return-value]
+
     def held(self) -> bool:
         """Whether the moving gripper's pads touch the cable."""
         body = self.scene.moving_body
