@@ -6,8 +6,10 @@ import argparse
 import math
 
 import numpy as np
+import pybullet as p
 import pytest
 
+from cabletree.backends.base import Rate
 from cabletree.backends.pybullet import SimBackend
 from cabletree.backends.pybullet.gripper import MovingGripperBody, ServoOptions
 from cabletree.backends.pybullet.rope import Rope
@@ -99,3 +101,45 @@ def test_closed_grip_touches_the_cable_at_every_physics_step_while_sliding(cable
     out = measure_grip_continuity(args)
     assert out["grip_contact_checked_steps"] == 2 * round(CONTINUITY_SLIDE_S / dt)
     assert out["grip_contact_lost_steps"] == 0, f"{cable}: {out}"
+
+
+def _sideways_drift_m(slide_m_s: float, push_n: float = 0.1) -> tuple[float, float]:
+    """Sideways (pad y) drift of usb_nylon's cable in 2.8 s under ``push_n`` along world y
+    on the capsule in the grip, with the moving gripper sliding +x at ``slide_m_s``; and the
+    median normal force of both pads."""
+    with SimBackend("usb_nylon", seed=0, tactile=False, randomise=False) as sim:
+        truth, rope, c = sim.truth, sim.rope, sim.world.client
+        rate = Rate(sim.clock, 125.0)
+        for _ in range(50):  # the arm's ramp, the cable sliding
+            sim.arm.set_tcp_velocity([0.025, 0, 0, 0, 0, 0], 0.016)
+            rate.sleep()
+
+        def push() -> None:
+            arc, _ = truth.arc_at_moving_gripper()
+            link = rope.segment_links[min(int(arc / rope.segment_m), rope.n_segments - 1)]
+            pos = (p.getLinkState(rope.body, link, physicsClientId=c)[0] if link >= 0 else
+                   p.getBasePositionAndOrientation(rope.body, physicsClientId=c)[0])
+            p.applyExternalForce(rope.body, link, [0, push_n, 0], pos, p.WORLD_FRAME,
+                                 physicsClientId=c)
+
+        sim.world.add_pre_step(push)
+        y0 = truth.cable_state().y
+        normal = []
+        for _ in range(350):
+            sim.arm.set_tcp_velocity([slide_m_s, 0, 0, 0, 0, 0], 0.016)
+            rate.sleep()
+            normal.append(sum(truth.grip_normal_forces_n()))
+        return truth.cable_state().y - y0, float(np.median(normal))
+
+
+def test_sliding_cable_slips_sideways_as_coulombs_cone_says_and_holds_at_rest():
+    # the cone couples the directions: sliding at v along the pad, a sideways force F
+    # makes it slip across at v F / (mu N). A box (pyramid) friction keeps a full mu N
+    # sideways while sliding: measured with PyBullet's MLCP Gauss-Seidel, 0.47 mm here
+    mu = PRESETS["usb_nylon"].friction
+    drift, normal = _sideways_drift_m(0.025)
+    coulomb = 0.025 * 0.1 / (mu * normal) * 2.8
+    assert abs(drift - coulomb) <= 0.35 * coulomb, \
+        f"drift {drift * 1e3:.2f} mm vs Coulomb {coulomb * 1e3:.2f} mm"
+    still, _ = _sideways_drift_m(0.0)
+    assert abs(still) < 1e-4, f"at rest the cable crept {still * 1e3:.3f} mm"
