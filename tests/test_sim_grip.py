@@ -96,7 +96,7 @@ def test_closed_grip_touches_the_cable_at_every_physics_step_while_sliding(cable
     # measured at 2 ms steps: usb_rubber's lower pad lost its contact on 8 of 1000 pad-steps
     # (the finger then closed 0.3 mm unopposed in one step); at the default 1 ms, none
     dt = PhysicsOptions().time_step_s
-    args = argparse.Namespace(cable=cable, seed=0, speed=0.025, time_step=dt,
+    args = argparse.Namespace(cable=cable, seed=0, speed=0.025, time_step=None,
                               solver_iterations=None)
     out = measure_grip_continuity(args)
     assert out["grip_contact_checked_steps"] == 2 * round(CONTINUITY_SLIDE_S / dt)

@@ -32,8 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="episode length in sim seconds (default 40)")
     parser.add_argument("--speed", type=float, default=0.025,
                         help="following speed, m/s (default 0.025)")
-    parser.add_argument("--time-step", type=float, default=1e-3,
-                        help="physics step, s (default 0.001)")
+    parser.add_argument("--time-step", type=float, default=None,
+                        help="physics step, s (default: the simulator's, "
+                             "PhysicsOptions.time_step_s = 0.001)")
     parser.add_argument("--solver-iterations", type=int, default=None,
                         help="constraint solver iterations per step (default: the "
                              "simulator's, PhysicsOptions.solver_iterations)")
@@ -68,9 +69,8 @@ def _physics_options(args: argparse.Namespace) -> PhysicsOptions:
     """The solver settings the options ask for (the simulator's defaults otherwise)."""
     from cabletree.backends.pybullet.world import PhysicsOptions
 
-    if args.solver_iterations is None:
-        return PhysicsOptions(time_step_s=args.time_step)
-    return PhysicsOptions(time_step_s=args.time_step, solver_iterations=args.solver_iterations)
+    given = {"time_step_s": args.time_step, "solver_iterations": args.solver_iterations}
+    return PhysicsOptions(**{k: v for k, v in given.items() if v is not None})
 
 
 def _physics_episode(args: argparse.Namespace) -> dict:
