@@ -213,22 +213,24 @@ def measure_grip_continuity(args: argparse.Namespace) -> dict:
                     physics=_physics_options(args)) as sim:
         arm, clock, truth = sim.arm, sim.clock, sim.truth
         rate = Rate(clock, 125.0)
-        counts = {"lost": 0, "checked": 0, "on": False}
+        counts = {"lost": 0, "checked": 0}
 
         def check() -> None:
-            if counts["on"]:
-                touching = truth.pads_touching()
-                counts["checked"] += len(touching)
-                counts["lost"] += sum(not t for t in touching)
+            touching = truth.pads_touching()
+            counts["checked"] += len(touching)
+            counts["lost"] += sum(not t for t in touching)
 
-        sim.world.add_pre_step(check)
+        def slide(until_s: float) -> None:
+            while clock.now() < until_s:
+                arm.set_tcp_velocity([args.speed, 0, 0, 0, 0, 0], 0.016)
+                rate.sleep()
+
         t_start = clock.now()
-        while clock.now() < t_start + 0.2 + CONTINUITY_SLIDE_S:
-            counts["on"] = clock.now() >= t_start + 0.2
-            arm.set_tcp_velocity([args.speed, 0, 0, 0, 0, 0], 0.016)
-            rate.sleep()
-    return {"grip_contact_lost_steps": int(counts["lost"]),
-            "grip_contact_checked_steps": int(counts["checked"])}
+        slide(t_start + 0.2)  # the settle, not checked
+        sim.world.add_pre_step(check)
+        slide(t_start + 0.2 + CONTINUITY_SLIDE_S)
+    return {"grip_contact_lost_steps": counts["lost"],
+            "grip_contact_checked_steps": counts["checked"]}
 
 
 MEASUREMENTS: list[Callable[[argparse.Namespace], dict]] = [measure_physics,

@@ -144,6 +144,12 @@ class GroundTruth:
             out.append(float(sum(cp[9] for cp in cps)))
         return out[0], out[1]
 
+    def _pad_touches(self, link: int) -> bool:
+        """Whether the moving gripper's pad ``link`` has a contact point with the cable."""
+        body = self.scene.moving_body
+        return bool(p.getContactPoints(body.body, self.scene.rope.body, link,
+                                       physicsClientId=self.scene.world.client))
+
     def pads_touching(self) -> tuple[bool, bool]:
         """Whether the moving gripper's lower and upper pad each have a contact point with the
         cable after the last physics step (a closed grip that chatters loses them for steps).
@@ -152,19 +158,12 @@ class GroundTruth:
             ``(lower, upper)``.
         """
         body = self.scene.moving_body
-        c = self.scene.world.client
-        return tuple(bool(p.getContactPoints(body.body, self.scene.rope.body, link,
-                                             physicsClientId=c))
-                     for link in (body.LOWER, body.UPPER))  # type: ignore[return-value]
+        return self._pad_touches(body.LOWER), self._pad_touches(body.UPPER)
 
     def held(self) -> bool:
         """Whether the moving gripper's pads touch the cable."""
         body = self.scene.moving_body
-        c = self.scene.world.client
-        return bool(p.getContactPoints(body.body, self.scene.rope.body, body.LOWER,
-                                       physicsClientId=c)
-                    or p.getContactPoints(body.body, self.scene.rope.body, body.UPPER,
-                                          physicsClientId=c))
+        return self._pad_touches(body.LOWER) or self._pad_touches(body.UPPER)
 
     def arc_at_moving_gripper(self) -> tuple[float, bool]:
         """Arc length of the cable point nearest the moving pad centre, and whether held.
