@@ -37,6 +37,7 @@ from cabletree.control.model import (
     DEFAULT_R,
     STATE_NAMES,
     CableModel,
+    cross_validate,
     design_lqr,
     fit_linear_model,
 )
@@ -474,6 +475,13 @@ def fit_data_file(data_path: str | Path, *, split: str = "trajectory", seed: int
                                  data["dt_s"], valid=valid, split=split, seed=seed,
                                  window=window)
         report["r2_truth"] = truth.r2
+    if split == "trajectory" and len(np.unique(data["trajectory"])) >= 3:
+        # A check on the one 80/20 split above: every trajectory validated once.
+        cv = cross_validate(data["state"], data["phi"], data["trajectory"], data["dt_s"],
+                            valid=valid, folds=5, seed=seed, window=window)
+        report["r2_cv_mean"] = cv["r2_mean"]
+        report["r2_cv_min"] = cv["r2_min"]
+        report["cv_folds"] = cv["folds"]
     from cabletree import __version__
 
     metadata = {
@@ -599,6 +607,10 @@ def _run_fit(args: argparse.Namespace) -> int:
     if "r2_truth" in report:
         print("the same fit on the sim's true state (diagnostic): "
               + ", ".join(f"{s} {report['r2_truth'][s]:.3f}" for s in STATE_NAMES))
+    if "r2_cv_mean" in report:
+        print(f"{report['cv_folds']}-fold cross-validation by trajectory, mean (min): "
+              + ", ".join(f"{s} {report['r2_cv_mean'][s]:.3f} ({report['r2_cv_min'][s]:.3f})"
+                          for s in STATE_NAMES))
     print("K = " + np.array2string(model.K[0], precision=4) +
           f"; closed-loop max Re(eig) = {report['closed_loop_eigenvalues_real_max']:.3f} 1/s"
           + (" (stable)" if model.is_stable() else " (NOT stable)"))

@@ -27,6 +27,9 @@ def test_fit_writes_a_stable_model_and_reports_json(tmp_path, data_file, capsys)
     assert set(report["r2"]) == {"y", "theta", "alpha"}
     assert min(report["r2"].values()) > 0.8
     assert report["closed_loop_eigenvalues_real_max"] < 0
+    assert report["cv_folds"] >= 2
+    for name in ("y", "theta", "alpha"):
+        assert 0.7 < report["r2_cv_min"][name] <= report["r2_cv_mean"][name] <= 1.0
     model = CableModel.load(out)
     assert model.cable == "usb_nylon"
     assert model.is_stable()
@@ -40,6 +43,7 @@ def test_fit_prints_a_summary(tmp_path, data_file, capsys):
     assert main(["fit", str(data_file), "--out", str(tmp_path / "m.json")]) == 0
     text = capsys.readouterr().out
     assert "validation R^2" in text and "stable" in text
+    assert "cross-validation by trajectory" in text
 
 
 def test_fit_user_errors_exit_2(tmp_path, capsys):

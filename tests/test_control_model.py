@@ -8,6 +8,7 @@ from scipy.linalg import expm
 
 from cabletree.control.model import (
     CableModel,
+    cross_validate,
     design_lqr,
     fit_linear_model,
 )
@@ -65,6 +66,38 @@ def test_split_by_trajectory_is_disjoint_and_about_20_percent(fit):
     assert not set(fit.train_trajectories) & set(fit.val_trajectories)
     assert 0.1 < fit.n_val / (fit.n_train + fit.n_val) < 0.3
     assert fit.split == "trajectory"
+
+
+def test_cross_validation_holds_out_every_trajectory_once():
+    x, u, t = synthetic(n_traj=7, n_per=200)
+    cv = cross_validate(x, u, t, DT, folds=5, seed=3)
+    assert cv["folds"] == 5 and len(cv["r2_per_fold"]) == 5
+    for name in ("y", "theta", "alpha"):
+        assert cv["r2_min"][name] > 0.8, (name, cv)
+        assert cv["r2_min"][name] <= cv["r2_mean"][name]
+    # more folds than trajectories: one trajectory per fold
+    assert cross_validate(x, u, t, DT, folds=20)["folds"] == 7
+
+
+def test_cross_validation_exposes_a_trajectory_the_model_does_not_fit():
+    x, u, t = synthetic(n_traj=6, n_per=250)
+    odd = t == 2
+    x = x.copy()
+    x[odd, 1] += 0.02 * np.sin(np.arange(odd.sum()) * 1.5)  # theta shaken on one trajectory
+    cv = cross_validate(x, u, t, DT, folds=6)
+    per = [f["theta"] for f in cv["r2_per_fold"]]
+    assert cv["r2_min"]["theta"] == min(per) < 0.5
+    assert sorted(per)[1] > 0.7  # the other folds still fit
+
+
+def test_cross_validation_rejects_bad_arguments():
+    x, u, t = synthetic(n_traj=3, n_per=120)
+    with pytest.raises(ConfigError, match="folds >= 2"):
+        cross_validate(x, u, t, DT, folds=1)
+    with pytest.raises(ConfigError, match="at least 2 trajectories"):
+        cross_validate(x, u, np.zeros_like(t), DT)
+    with pytest.raises(ConfigError, match="must leave both sets"):
+        fit_linear_model(x, u, t, DT, val_trajectories=[0, 1, 2])
 
 
 def test_block_split_and_central_differences_also_work():

@@ -40,6 +40,7 @@ __all__ = [
     "STATE_NAMES",
     "CableModel",
     "FitResult",
+    "cross_validate",
     "default_model_path",
     "design_lqr",
     "fit_linear_model",
@@ -161,6 +162,7 @@ def fit_linear_model(
     seed: int = 0,
     derivative: str = "savgol",
     window: int = 9,
+    val_trajectories: list[int] | None = None,
 ) -> FitResult:
     """Fit ``x_dot = A x + B u`` by least squares (module docstring for the method).
 
@@ -176,6 +178,8 @@ def fit_linear_model(
         seed: seed of the trajectory shuffle.
         derivative: ``"savgol"`` (central differences, then smoothing) or ``"central"``.
         window: Savitzky-Golay window length, samples (odd).
+        val_trajectories: with ``split="trajectory"``, hold out exactly these trajectory ids
+            instead of drawing them (used by :func:`cross_validate`).
 
     Returns:
         The fit and its metrics.
@@ -210,7 +214,13 @@ def fit_linear_model(
         if len(counts) < 2:
             raise ConfigError("split by trajectory needs at least 2 trajectories with valid "
                               "samples; use split 'block'")
-        val_ids = _choose_validation(counts, val_fraction, seed)
+        if val_trajectories is None:
+            val_ids = _choose_validation(counts, val_fraction, seed)
+        else:
+            val_ids = [int(t) for t in val_trajectories]
+            if not set(val_ids) & set(counts) or not set(counts) - set(val_ids):
+                raise ConfigError(f"validation trajectories {val_ids} must leave both sets "
+                                  f"with valid samples (trajectories {sorted(counts)})")
         is_val = np.isin(traj, val_ids)
     else:
         for t in np.unique(traj):
@@ -258,6 +268,64 @@ def fit_linear_model(
         val_trajectories=sorted({int(t) for t in np.unique(traj[ok & is_val])}),
         split=split, derivative=derivative if derivative == "central" else
         f"central+savgol(window={window}, order=2)")
+
+
+def cross_validate(
+    state: np.ndarray,
+    phi: np.ndarray,
+    trajectory: np.ndarray,
+    dt_s: float,
+    *,
+    valid: np.ndarray | None = None,
+    folds: int = 5,
+    seed: int = 0,
+    derivative: str = "savgol",
+    window: int = 9,
+) -> dict[str, Any]:
+    """K-fold cross-validation by trajectory: a check that the 80/20 split was not lucky.
+
+    Trajectories, in a seeded random order, are dealt into ``folds`` groups of about equal
+    sample counts (largest first, each to the group with the fewest samples); each group is
+    held out once while the model is fitted on the rest, exactly as
+    :func:`fit_linear_model` fits.
+
+    Args:
+        state, phi, trajectory, dt_s, valid, derivative, window: as :func:`fit_linear_model`.
+        folds: number of groups (at most the number of trajectories with valid samples).
+        seed: seed of the trajectory order.
+
+    Returns:
+        ``{"folds": k, "r2_mean": {state: ...}, "r2_min": {...}, "r2_per_fold": [{...}]}``.
+
+    Raises:
+        ConfigError: fewer than 2 trajectories, or ``folds < 2``.
+    """
+    traj = np.asarray(trajectory).astype(int).reshape(-1)
+    ok = np.ones(len(traj), bool) if valid is None else np.asarray(valid, bool).reshape(-1)
+    counts = {int(t): int(np.sum(ok & (traj == t))) for t in np.unique(traj)}
+    ids = [t for t, c in counts.items() if c > 0]
+    if folds < 2:
+        raise ConfigError(f"cross-validation needs folds >= 2, got {folds}")
+    if len(ids) < 2:
+        raise ConfigError("cross-validation needs at least 2 trajectories with valid samples")
+    k = min(folds, len(ids))
+    order = [ids[i] for i in np.random.default_rng(seed).permutation(len(ids))]
+    order.sort(key=lambda t: -counts[t])  # stable: ties keep the seeded order
+    groups: list[list[int]] = [[] for _ in range(k)]
+    loads = [0] * k
+    for t in order:
+        g = int(np.argmin(loads))
+        groups[g].append(t)
+        loads[g] += counts[t]
+    per_fold = []
+    for g in groups:
+        fit = fit_linear_model(state, phi, trajectory, dt_s, valid=valid,
+                               derivative=derivative, window=window, val_trajectories=g)
+        per_fold.append(fit.r2)
+    return {"folds": k,
+            "r2_mean": {s: float(np.mean([f[s] for f in per_fold])) for s in STATE_NAMES},
+            "r2_min": {s: float(np.min([f[s] for f in per_fold])) for s in STATE_NAMES},
+            "r2_per_fold": per_fold}
 
 
 def design_lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray | None = None,
