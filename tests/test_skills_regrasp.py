@@ -102,6 +102,17 @@ def test_a_cable_that_springs_past_a_readable_imprint_gets_another_round():
         assert abs(reader.latest.y) < 3e-4, reader.latest.y
 
 
+def test_a_cable_left_at_the_pad_edge_is_read_there_and_re_centred():
+    # sprung 10.7 mm off (unreadable), the move by the 3 mm read before the release leaves
+    # its centre 7.7 mm off, past the follow skill's bound of 7.5 mm but still pressing the
+    # pad: read there while the fixed gripper holds the cable, and moved across once more
+    reader, backend, phases, status, message = _regrasp_springing(0.003, 0.0107)
+    with backend:
+        assert status == SkillStatus.SUCCESS, message
+        assert phases.count("re-centre") == 2, phases
+        assert abs(reader.latest.y) < 3e-4, reader.latest.y
+
+
 def test_the_move_across_uses_where_the_released_cable_settled():
     spec = load_cable("usb_nylon")
     with KinematicBackend(spec) as backend:

@@ -86,6 +86,13 @@ class RegraspConfig:
             after the hand-over); sliding does not centre it: the pad drags the cable along.
         max_recentre_rounds: sense/release/re-centre/grip rounds at most (the opened fingers
             still drag the cable, which rests on the lower pad, part of the way).
+        sense_max_y_m: while the fixed gripper holds the cable, moving-sensor readings up to
+            this far off centre are taken as where the cable lies (the follow skill's bound,
+            :data:`~cabletree.skills.follow.MAX_PLAUSIBLE_Y_M`, is the pad's half-width):
+            a cable whose centre has just left the pad still presses its side into it. Traced
+            on ``bench cables``, usb_rubber, seed 1334266808: released, the cable sprang to
+            9 mm and -40 deg, the move by the reading taken before left it 8.05 mm off, read
+            as 7.74 mm; rejected as implausible, it was gripped there and lost 3.5 s later.
         resettle_s: after the release, how long the moving sensor watches where the cable
             settles before the move across, at least (traced in lost runs of ``bench
             faults``: a released cable sprang from 3.5 to 6.9 mm off centre, and the move by
@@ -138,6 +145,7 @@ class RegraspConfig:
     min_progress_m = 0.005
     recentre_above_m = 0.0015
     max_recentre_rounds = 3
+    sense_max_y_m = 0.009
     min_gain_m = 0.0003
     resettle_s = 0.15
     resettle_max_s = 0.6
@@ -329,7 +337,7 @@ class RegraspSkill:
         if self.backend.clock.now() - self._phase_start < self.config.calm_s:
             return SkillStatus.RUNNING  # let the dangling part's swing die down first
         est = self.follow.reader.poll()
-        if est is not None and est.valid and abs(est.y) < MAX_PLAUSIBLE_Y_M:
+        if est is not None and est.valid and abs(est.y) < self.config.sense_max_y_m:
             self._moving_y = est.y
             self._recentre = abs(est.y) > self.config.recentre_above_m
             if abs(est.y) > self._sensed_y_m - self.config.min_gain_m:
@@ -350,7 +358,7 @@ class RegraspSkill:
         """Released, the cable springs toward its natural place (it rests on the lower pad,
         whose sensor still sees it): re-read where it lies before moving across."""
         est = self.follow.reader.poll()
-        if est is not None and est.valid and abs(est.y) < MAX_PLAUSIBLE_Y_M:
+        if est is not None and est.valid and abs(est.y) < self.config.sense_max_y_m:
             self._settled_y.append(est.y)
         cfg = self.config
         elapsed = self.backend.clock.now() - self._phase_start
