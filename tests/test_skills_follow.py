@@ -14,7 +14,13 @@ import pytest
 from cabletree.backends.base import Rate
 from cabletree.cables import load_cable
 from cabletree.skills.context import RobotContext, RunConfig
-from cabletree.skills.follow import PRY_MARGIN_M, PRY_PERSIST_S, START_SQUEEZE_M
+from cabletree.skills.follow import (
+    END_FRACTION,
+    FALL_WATCH_END_M,
+    PRY_MARGIN_M,
+    PRY_PERSIST_S,
+    START_SQUEEZE_M,
+)
 from cabletree.testing import KinematicBackend
 from cabletree.types import CableEstimate
 
@@ -24,14 +30,15 @@ GRASP_MA = 300.0
 class RubbingReader:
     """The moving reader: a centred, aligned cable with a strong friction signal."""
 
-    def __init__(self, friction_d_m: float = 0.6e-3):
+    def __init__(self, friction_d_m: float = 0.6e-3, y_m: float = 0.0):
         self.friction_d_m = friction_d_m
+        self.y_m = y_m
         self.latest = CableEstimate()
         self.invalid_run = 0
         self.plug = _NoPlug()
 
     def poll(self) -> CableEstimate:
-        self.latest = CableEstimate(y=0.0, theta=0.0, quality=1.0, valid=True, width=0.003,
+        self.latest = CableEstimate(y=self.y_m, theta=0.0, quality=1.0, valid=True, width=0.003,
                                     contact_area=6e-5, friction_d=self.friction_d_m)
         return self.latest
 
@@ -123,3 +130,29 @@ def test_a_plug_housing_between_the_fingers_is_not_a_prying_cable():
     with backend:
         assert end > start + 1e-3, (start, end)
         assert gripper.last_current_ma == pytest.approx(GRASP_MA)
+
+
+def test_the_fall_check_stays_on_until_the_last_centimetres_of_the_cable():
+    # a cable drifting off the pad within the last tenth must still trigger an emergency
+    # regrasp (traced: hdmi_rubber fell out 4 cm before its end); only the last few
+    # centimetres, where losing the imprint means the end passed, are exempt
+    spec = load_cable("usb_nylon")
+    with KinematicBackend(spec) as backend:
+        ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
+        ctx._skills["tactile.moving"] = RubbingReader(friction_d_m=1e-4, y_m=0.0065)
+        rate = Rate(backend.clock, ctx.config.control_rate_hz)
+        follow = ctx.skill("follow")
+        follow.start(max_travel_m=0.45)
+        for _ in range(20):
+            follow.step()
+            rate.sleep()
+        followable = spec.length_m - (follow._first_grasp_x_m or 0.0)
+        ctx.stats.follow_distance_m = 0.5 * followable
+        assert follow.about_to_fall()
+        left = 0.5 * (1.0 - END_FRACTION) * followable  # inside the last tenth
+        assert left > FALL_WATCH_END_M
+        ctx.stats.follow_distance_m = followable - left
+        assert follow.about_to_fall()
+        ctx.stats.follow_distance_m = followable - 0.5 * FALL_WATCH_END_M
+        assert not follow.about_to_fall()
+        follow.stop()

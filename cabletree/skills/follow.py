@@ -54,6 +54,13 @@ END_FRACTION = 0.9
 """Share of the followable length (the cable beyond the first grasp) slid after which losing
 the imprint means "the end"."""
 
+FALL_WATCH_END_M = 0.03
+"""Cable left to slide (by the robot's own slide distance) below which the about-to-fall
+check is off on a cable without a plug: the end is that near, and losing the imprint means
+it passed. Before, the check was off over the last tenth (:data:`END_FRACTION`); traced on
+``bench cables``, hdmi_rubber, seed 2103035329: the cable drifted 10 mm across the pad over
+that stretch, with no emergency regrasp, and fell out 4 cm before its end (followed 0.96)."""
+
 START_SQUEEZE_M = 1.0e-3
 """How far inside the fingers' resting width on the cable the width target starts."""
 
@@ -189,8 +196,9 @@ class FollowSkill:
         """Whether the latest estimates say the cable is about to slip out of the grip.
 
         Always False under the plain ``open-loop`` controller (the baseline without emergency
-        regrasps), once about the cable's length has been slid (losing the imprint there
-        is the cable's end, not a fall) and once the plug has been felt. A cable that ends
+        regrasps), once all but :data:`FALL_WATCH_END_M` of the cable's length has been slid
+        (losing the imprint there is the cable's end, not a fall) and once the plug has been
+        felt. A cable that ends
         in a plug is watched to the plug: its end is the plug, felt before it could pass
         (without this, a cable drifting to the pad's edge over the last tenth carried the
         plug past the pad centre unfelt).
@@ -199,7 +207,7 @@ class FollowSkill:
             return False
         cable = self.context.config.cable
         has_plug = cable is not None and cable.plug is not None
-        if self._near_end() and not has_plug:
+        if not has_plug and self.remaining_m() < FALL_WATCH_END_M:
             return False
         plug = self.context.skill("plug")
         if plug.detected or plug.held_open():
