@@ -149,7 +149,7 @@ def test_the_fall_check_stays_on_until_the_last_centimetres_of_the_cable():
         followable = spec.length_m - (follow._first_grasp_x_m or 0.0)
         ctx.stats.follow_distance_m = 0.5 * followable
         assert follow.about_to_fall()
-        left = 0.5 * (1.0 - END_FRACTION) * followable  # inside the last tenth
+        left = 0.8 * (1.0 - END_FRACTION) * followable  # inside the last tenth
         assert left > FALL_WATCH_END_M
         ctx.stats.follow_distance_m = followable - left
         assert follow.about_to_fall()

@@ -54,12 +54,15 @@ END_FRACTION = 0.9
 """Share of the followable length (the cable beyond the first grasp) slid after which losing
 the imprint means "the end"."""
 
-FALL_WATCH_END_M = 0.03
+FALL_WATCH_END_M = 0.05
 """Cable left to slide (by the robot's own slide distance) below which the about-to-fall
 check is off on a cable without a plug: the end is that near, and losing the imprint means
 it passed. Before, the check was off over the last tenth (:data:`END_FRACTION`); traced on
 ``bench cables``, hdmi_rubber, seed 2103035329: the cable drifted 10 mm across the pad over
-that stretch, with no emergency regrasp, and fell out 4 cm before its end (followed 0.96)."""
+that stretch, with no emergency regrasp, and fell out 4 cm before its end (followed 0.96).
+With 3 cm, an emergency regrasp 2.4 cm before the end (``bench controllers``, open loop with
+emergency regrasps, seed 232179425) left the short, light tail at 40 deg on the pad, and it
+slipped out of the fixed jaws at the next regrasp (0.98)."""
 
 START_SQUEEZE_M = 1.0e-3
 """How far inside the fingers' resting width on the cable the width target starts."""
