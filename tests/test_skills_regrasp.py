@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from scipy.spatial.transform import Rotation
 
 from cabletree.cables import load_cable
@@ -92,21 +93,17 @@ def test_the_move_across_waits_for_the_springing_cable_to_be_read():
         assert abs(reader.latest.y) < 3e-4, reader.latest.y
 
 
-def test_a_cable_that_springs_past_a_readable_imprint_gets_another_round():
+@pytest.mark.parametrize("released_y", [
     # sprung 9 mm off, beyond a plausible reading: the move by the 3 mm read before the
     # release leaves it 6 mm off; gripped again, it is read there and re-centred once more
-    reader, backend, phases, status, message = _regrasp_springing(0.003, 0.009)
-    with backend:
-        assert status == SkillStatus.SUCCESS, message
-        assert phases.count("re-centre") == 2, phases
-        assert abs(reader.latest.y) < 3e-4, reader.latest.y
-
-
-def test_a_cable_left_at_the_pad_edge_is_read_there_and_re_centred():
-    # sprung 10.7 mm off (unreadable), the move by the 3 mm read before the release leaves
-    # its centre 7.7 mm off, past the follow skill's bound of 7.5 mm but still pressing the
-    # pad: read there while the fixed gripper holds the cable, and moved across once more
-    reader, backend, phases, status, message = _regrasp_springing(0.003, 0.0107)
+    0.009,
+    # sprung 10.7 mm off (unreadable), the same move leaves its centre 7.7 mm off, past the
+    # follow skill's bound of 7.5 mm but still pressing the pad: read there while the fixed
+    # gripper holds the cable, and moved across once more
+    0.0107,
+])
+def test_a_cable_that_springs_past_a_readable_imprint_gets_another_round(released_y):
+    reader, backend, phases, status, message = _regrasp_springing(0.003, released_y)
     with backend:
         assert status == SkillStatus.SUCCESS, message
         assert phases.count("re-centre") == 2, phases

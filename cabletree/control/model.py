@@ -135,6 +135,18 @@ def _r2(actual: np.ndarray, predicted: np.ndarray) -> list[float]:
     return out
 
 
+def _usable(x: np.ndarray, u: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """Samples that are marked valid and have a finite state and input."""
+    ok = np.ones(len(x), bool) if valid is None else np.asarray(valid, bool).reshape(-1)
+    return ok & np.all(np.isfinite(x), axis=1) & np.isfinite(u[:, 0])
+
+
+def _trajectory_counts(traj: np.ndarray, ok: np.ndarray) -> dict[int, int]:
+    """Usable samples per trajectory id, for the trajectories that have any."""
+    counts = {int(t): int(np.sum(ok & (traj == t))) for t in np.unique(traj)}
+    return {t: c for t, c in counts.items() if c > 0}
+
+
 def _choose_validation(counts: dict[int, int], fraction: float, seed: int) -> list[int]:
     ids = sorted(counts)
     order = [ids[i] for i in np.random.default_rng(seed).permutation(len(ids))]
@@ -194,8 +206,7 @@ def fit_linear_model(
     if x.shape != (n, 3) or u.shape[0] != n or traj.shape[0] != n:
         raise ConfigError(f"state must be (N, 3) with N phi and trajectory values; got "
                           f"{x.shape}, {u.shape[0]}, {traj.shape[0]}")
-    ok = np.ones(n, bool) if valid is None else np.asarray(valid, bool).reshape(-1)
-    ok = ok & np.all(np.isfinite(x), axis=1) & np.isfinite(u[:, 0])
+    ok = _usable(x, u, valid)
     if split not in ("trajectory", "block"):
         raise ConfigError(f"unknown split '{split}' (trajectory or block)")
     if derivative not in ("savgol", "central"):
@@ -209,8 +220,7 @@ def fit_linear_model(
     # straddles the two sets.
     is_val = np.zeros(n, bool)
     if split == "trajectory":
-        counts = {int(t): int(np.sum(ok & (traj == t))) for t in np.unique(traj)}
-        counts = {t: c for t, c in counts.items() if c > 0}
+        counts = _trajectory_counts(traj, ok)
         if len(counts) < 2:
             raise ConfigError("split by trajectory needs at least 2 trajectories with valid "
                               "samples; use split 'block'")
@@ -301,9 +311,10 @@ def cross_validate(
         ConfigError: fewer than 2 trajectories, or ``folds < 2``.
     """
     traj = np.asarray(trajectory).astype(int).reshape(-1)
-    ok = np.ones(len(traj), bool) if valid is None else np.asarray(valid, bool).reshape(-1)
-    counts = {int(t): int(np.sum(ok & (traj == t))) for t in np.unique(traj)}
-    ids = [t for t, c in counts.items() if c > 0]
+    x = np.asarray(state, dtype=float)
+    ok = _usable(x, np.asarray(phi, dtype=float).reshape(-1, 1), valid)
+    counts = _trajectory_counts(traj, ok)
+    ids = list(counts)
     if folds < 2:
         raise ConfigError(f"cross-validation needs folds >= 2, got {folds}")
     if len(ids) < 2:

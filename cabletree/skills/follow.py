@@ -201,10 +201,9 @@ class FollowSkill:
         Always False under the plain ``open-loop`` controller (the baseline without emergency
         regrasps), once all but :data:`FALL_WATCH_END_M` of the cable's length has been slid
         (losing the imprint there is the cable's end, not a fall) and once the plug has been
-        felt. A cable that ends
-        in a plug is watched to the plug: its end is the plug, felt before it could pass
-        (without this, a cable drifting to the pad's edge over the last tenth carried the
-        plug past the pad centre unfelt).
+        felt. A cable that ends in a plug is watched to the plug: its end is the plug, felt
+        before it could pass (without this, a cable drifting to the pad's edge over the last
+        tenth carried the plug past the pad centre unfelt).
         """
         if self.controller_name == "open-loop":
             return False
