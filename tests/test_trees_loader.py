@@ -84,7 +84,8 @@ def test_headphone_tree_structure_follows_the_issue():
     root = load_trees(ROOT / "trees" / "headphone_insertion.yaml").build()
     leaves = [n.name for n in root.iterate() if not n.children]
     order = ["grip next to the fixed gripper", "FollowCable", "plug in the grip",
-             "release the fixed gripper", "move over the jack", "AlignPlug", "InsertPlug"]
+             "release the fixed gripper", "move over the jack", "AlignPlug", "InsertPlug",
+             "ease the grip", "let the pin settle"]
     assert [leaves.index(n) for n in order] == sorted(leaves.index(n) for n in order)
     names = {type(n).__name__ for n in root.iterate()}
     assert {"CableAboutToFall", "EmergencyRegrasp", "AtWorkspaceBound",

@@ -1,7 +1,8 @@
 cabletree: 1
 doc: >-
   Follow a headphone cable to its plug, then insert the plug into the jack: follow -> plug
-  felt -> release the fixed gripper -> move over the jack -> align by touch -> insert.
+  felt -> release the fixed gripper -> move over the jack -> align by touch -> insert ->
+  ease the grip so that the pin settles on the bore's axis.
 import: [subtrees/follow.yaml, subtrees/insert.yaml]
 main: headphone_insertion
 trees:
@@ -30,3 +31,17 @@ trees:
           ports: {jack_pose: "{jack_pose}"}
         - subtree: align_and_insert
           ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}
+        # Seated, the pin goes where the fingers hold the housing: where the alignment left
+        # the TCP off the bore's axis, the squeezed plug presses the pin into the bore's wall
+        # (traced on bench insertion: 15 mm in, 0.45-0.70 mm off the axis on 5 of 20 trials,
+        # judged not seated). Eased, the plug shifts in the grip until the bore centres the
+        # pin. 150 mA was chosen on those trials (cabletree bench insertion, 20 trials: 14
+        # seated without the ease, 16 at 75 mA, 19 at 150 mA; 10 more, not used to choose
+        # it: 8): at 100 mA and below the housing slid up in the eased grip, leaving the pin
+        # 2-4 mm short of the seat, and at 50 mA one plug toppled out under the cable's weight.
+        - behaviour: GraspCable
+          name: ease the grip
+          params: {gripper: moving, current_ma: 150.0, min_object_width_m: 0.003}
+        - behaviour: Wait
+          name: let the pin settle
+          params: {duration_s: 1.0}
