@@ -52,6 +52,7 @@ limits:                     # the safety envelope, enforced for every command (o
   max_angular_speed_rad_s: 1.0
   max_linear_accel_m_s2: 1.0
   max_angular_accel_rad_s2: 4.0
+  max_tcp_force_n: 100.0    # above this contact force, no command pushes further into it
 
 landmarks:                  # calibrated fixture poses [x, y, z, rx, ry, rz] (optional)
   fixed_gripper: [0.0, 0.0, 0.30, 0.0, 0.0, 0.0]

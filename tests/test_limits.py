@@ -9,7 +9,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cabletree.backends.base import Arm, ArmLimits, Gripper, GripperLimits, limit_twist
+from cabletree.backends.base import (
+    FORCE_BACKOFF_M_S_PER_N,
+    MAX_FORCE_BACKOFF_M_S,
+    Arm,
+    ArmLimits,
+    Gripper,
+    GripperLimits,
+    limit_twist,
+)
 from cabletree.errors import SafetyError
 from cabletree.types import Pose
 
@@ -170,10 +178,68 @@ def test_limit_twist_never_leaves_the_box_within_the_duration(twist, pos, elapse
     assert np.all((end >= lo - 1e-9) | (out[:3] >= 0))
 
 
+forces = st.lists(st.floats(min_value=-500, max_value=500, allow_nan=False), min_size=3,
+                  max_size=3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(twists, positions, forces, st.floats(1e-3, 0.1))
+def test_over_the_force_limit_nothing_pushes_into_the_contact(twist, pos, force, duration):
+    """Above ``max_tcp_force_n`` no command has a linear component against the measured force
+    (it backs away, or stands still at a wall), and the speed and workspace limits still hold;
+    below it the force changes nothing."""
+    f = np.array(force)
+    out = limit_twist(np.array(twist), np.array(pos), np.zeros(6), duration, duration, LIMITS, f)
+    free = limit_twist(np.array(twist), np.array(pos), np.zeros(6), duration, duration, LIMITS)
+    n = float(np.linalg.norm(f))
+    if n > LIMITS.max_tcp_force_n:
+        assert float(out[:3] @ f) / n >= -1e-12
+    else:
+        assert np.array_equal(out, free)
+    assert np.linalg.norm(out[:3]) <= LIMITS.max_linear_speed_m_s + 1e-9
+    end = np.array(pos) + out[:3] * duration
+    assert np.all((end <= np.array(LIMITS.workspace_max) + 1e-9) | (out[:3] <= 0))
+    assert np.all((end >= np.array(LIMITS.workspace_min) - 1e-9) | (out[:3] >= 0))
+    assert np.array_equal(out[3:], free[3:])  # turning is not limited by the force
+
+
+class ForceArm(RecordingArm):
+    """A recording arm whose tool feels a set force."""
+
+    force: list[float] | None = None
+
+    def _read_tcp_force(self):
+        return self.force
+
+
+def test_a_push_into_a_contact_over_the_limit_is_removed_and_counted():
+    arm = ForceArm(LIMITS, Pose(0.25, 0.0, 0.3))
+    arm.force = [0.0, 0.0, 80.0]  # under the default 100 N: the push goes on
+    for _ in range(20):
+        sent = arm.set_tcp_velocity([0.0, 0.01, -0.05, 0, 0, 0], 0.008)
+        arm.advance(0.008)
+    assert sent[2] < -0.01 and arm.force_limited == 0
+    arm.force = [0.0, 0.0, 150.0]
+    sent = arm.set_tcp_velocity([0.0, 0.01, -0.05, 0, 0, 0], 0.008)
+    # not down: a slow retreat instead, 1e-4 m/s per newton over the limit
+    assert sent[2] == pytest.approx(min(FORCE_BACKOFF_M_S_PER_N * 50.0, MAX_FORCE_BACKOFF_M_S))
+    assert sent[1] > 0.0
+    assert arm.force_limited == 1
+    arm.advance(0.008)
+    assert arm.set_tcp_velocity([0.0, 0.0, 0.05, 0, 0, 0], 0.008)[2] > 0.0  # away: allowed
+    arm.force = [0.0, math.nan, 150.0]
+    n = len(arm.received)
+    with pytest.raises(SafetyError, match="force"):
+        arm.set_tcp_velocity([0.0, 0.0, -0.05, 0, 0, 0], 0.008)
+    assert len(arm.received) == n
+
+
 def test_invalid_limits_are_rejected():
     with pytest.raises(ValueError, match="workspace"):
         ArmLimits(workspace_min=(0, 0, 0), workspace_max=(0, 1, 1))
     with pytest.raises(ValueError, match="max_linear_speed"):
         ArmLimits(max_linear_speed_m_s=-1)
+    with pytest.raises(ValueError, match="max_tcp_force_n"):
+        ArmLimits(max_tcp_force_n=0.0)
     with pytest.raises(ValueError):
         GripperLimits(min_width_m=0.2, max_width_m=0.1)

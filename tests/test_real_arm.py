@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from cabletree.backends.base import ArmLimits
+from cabletree.backends.base import MAX_FORCE_BACKOFF_M_S, ArmLimits
 from cabletree.backends.real.arm import URArm
 from cabletree.errors import HardwareError, SafetyError
 from cabletree.types import Pose
@@ -159,6 +159,33 @@ class TestMotionOnAHealthyArm:
             healthy_arm.move_to(Pose(0.3, 0.0, -1.0))
         assert len(log_of(emulator, "moveL")) == len(moves)
 
+
+    def test_a_contact_force_over_the_limit_stops_the_push_into_it(self, healthy_arm, emulator):
+        limit = healthy_arm.limits.max_tcp_force_n
+        try:
+            # the environment pushes the tool up (+z) harder than the limit, as a fixture
+            # under the fingers would: the downward part of the command becomes a slow lift,
+            # the rest stays
+            emulator.request("set_force", force=[0.0, 0.0, 1.5 * limit, 0.0, 0.0, 0.0])
+            time.sleep(0.05)
+            assert healthy_arm.tcp_force() == pytest.approx([0.0, 0.0, 1.5 * limit])
+            n = len(log_of(emulator, "speedL"))
+            before = healthy_arm.force_limited
+            for _ in range(10):
+                healthy_arm.set_tcp_velocity([0.01, 0.0, -0.02, 0, 0, 0], 0.05)
+                time.sleep(PERIOD_S)
+            sent = [e["xd"] for e in log_of(emulator, "speedL")[n:]]
+            assert len(sent) == 10 and healthy_arm.force_limited == before + 10
+            assert all(0.0 < v[2] <= MAX_FORCE_BACKOFF_M_S + 1e-12 for v in sent)  # backs off
+            assert sent[-1][0] > 0.0  # along the contact: still allowed
+            # below the limit the same command pushes down again
+            emulator.request("set_force", force=[0.0, 0.0, 0.5 * limit, 0.0, 0.0, 0.0])
+            time.sleep(0.05)
+            healthy_arm.set_tcp_velocity([0.01, 0.0, -0.02, 0, 0, 0], 0.05)
+            assert log_of(emulator, "speedL")[-1]["xd"][2] < 0.0
+        finally:
+            emulator.request("set_force", force=[0.0] * 6)
+            healthy_arm.stop()
 
     def test_stop_brings_the_arm_to_rest(self, healthy_arm, emulator):
         for _ in range(40):

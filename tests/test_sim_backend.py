@@ -88,6 +88,39 @@ def test_workspace_wall_stops_the_tcp_and_moves_outside_are_refused(sim):
     assert sim.arm.tcp_pose().x <= SIM_LIMITS.arm.workspace_max[0] + 3e-3
 
 
+def _drive_a_finger_into_the_jack(limit_n: float) -> tuple[np.ndarray, int]:
+    """The lower finger driven sideways into the jack's top ring at 10 mm/s for 2 s; the
+    tool force magnitude at every cycle, and how many commands the force limit shaped."""
+    from dataclasses import replace
+
+    limits = replace(SIM_LIMITS, arm=replace(SIM_LIMITS.arm, max_tcp_force_n=limit_n))
+    backend = SimBackend("usb_nylon", seed=0, randomise=False, limits=limits)
+    with backend:
+        backend.moving_gripper.command_width(0.006)
+        backend.clock.sleep(0.3)
+        jack = backend.landmarks()["jack"]
+        tcp = backend.arm.tcp_pose()
+        backend.arm.move_to(Pose(jack.x - 0.025, jack.y, jack.z + 0.0015, tcp.rx, tcp.ry,
+                                 tcp.rz), speed_m_s=0.1)
+        forces = []
+        for _ in range(250):
+            backend.arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.016)
+            backend.clock.sleep(0.008)
+            forces.append(float(np.linalg.norm(backend.arm.tcp_force())))
+        return np.array(forces), backend.arm.force_limited
+
+
+def test_a_finger_driven_into_the_jack_stays_at_the_force_limit():
+    limit = SIM_LIMITS.arm.max_tcp_force_n
+    forces, limited = _drive_a_finger_into_the_jack(limit)
+    assert forces[:50].max() < 1.0  # free air at first: the reading is the contact force
+    assert limited > 0
+    # one cycle's overshoot on contact, then held at the limit (it backs off the preload)
+    assert np.median(forces[-50:]) == pytest.approx(limit, rel=0.1)
+    unguarded, _ = _drive_a_finger_into_the_jack(1e4)
+    assert np.median(unguarded[-50:]) > 3 * limit  # the arm's motors would press on
+
+
 def test_move_to_rotates_the_tcp(sim):
     sim.reset(0)
     sim.moving_gripper.open()

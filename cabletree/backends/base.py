@@ -13,6 +13,11 @@ Limit policy (decided once, tested in ``tests/test_limits.py``):
   the TCP out of the workspace box within the command's duration, or faster than it can brake
   before the wall, is reduced. Workspace wins over acceleration: when braking at the wall needs
   more than the acceleration limit, the wall is kept.
+- Contact force: on an arm that measures the force at its tool (:meth:`Arm.tcp_force`), while
+  that force exceeds ``max_tcp_force_n`` a velocity command may not push further into the
+  contact: its linear component against the measured force is **replaced** by a slow retreat
+  in proportion to the excess (motion along the contact stays allowed; the arm's controller
+  brakes at its acceleration limit). Blocking moves rely on the robot's own protective stop.
 - Blocking moves (:meth:`Arm.move_to`) to a target outside the workspace box are **refused**
   with :class:`SafetyError` (a move to an unreachable place is a planning mistake, not a
   saturation); their speed and acceleration are clamped.
@@ -60,6 +65,9 @@ class ArmLimits:
         max_angular_speed_rad_s: largest TCP angular speed.
         max_linear_accel_m_s2: largest change of TCP linear velocity per second.
         max_angular_accel_rad_s2: largest change of TCP angular velocity per second.
+        max_tcp_force_n: contact force at the tool above which velocity commands may not push
+            further into the contact (module notes); below a UR's default protective-stop
+            force, 150 N, so our own commands never trip it.
     """
 
     workspace_min: tuple[float, float, float] = (-0.10, -0.25, 0.05)
@@ -68,13 +76,14 @@ class ArmLimits:
     max_angular_speed_rad_s: float = 1.0
     max_linear_accel_m_s2: float = 1.0
     max_angular_accel_rad_s2: float = 4.0
+    max_tcp_force_n: float = 100.0
 
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.workspace_min, float), np.asarray(self.workspace_max, float)
         if lo.shape != (3,) or hi.shape != (3,) or not np.all(lo < hi):
             raise ValueError(f"workspace box must have min < max on x, y, z: {lo} / {hi}")
         for name in ("max_linear_speed_m_s", "max_angular_speed_rad_s",
-                     "max_linear_accel_m_s2", "max_angular_accel_rad_s2"):
+                     "max_linear_accel_m_s2", "max_angular_accel_rad_s2", "max_tcp_force_n"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value}")
@@ -134,6 +143,26 @@ def _shrink(v: np.ndarray, amount: float) -> np.ndarray:
     return v * (max(n - amount, 0.0) / n) if n > 0 else v
 
 
+FORCE_BACKOFF_M_S_PER_N = 1e-4
+"""Over the force limit, the tool backs away from the contact at this speed per newton of
+excess (a command of zero velocity would hold the preload: measured in the sim, a finger
+driven into the jack at 10 mm/s stayed pressed on it with 159 N under a 100 N limit)."""
+MAX_FORCE_BACKOFF_M_S = 0.005
+"""Bound on that backing-off speed."""
+
+
+def _away_from_contact(lin: np.ndarray, force: np.ndarray, limit_n: float) -> np.ndarray:
+    """``lin`` with no component against ``force`` when ``|force| > limit_n``, backing away
+    from the contact in proportion to the excess (:data:`FORCE_BACKOFF_M_S_PER_N`)."""
+    n = float(np.linalg.norm(force))
+    if not n > limit_n:
+        return lin
+    away = force / n  # the direction in which the contact pushes the tool
+    into = float(lin @ away)
+    backoff = min(FORCE_BACKOFF_M_S_PER_N * (n - limit_n), MAX_FORCE_BACKOFF_M_S)
+    return lin + (max(into, backoff) - into) * away
+
+
 def limit_twist(
     twist: np.ndarray,
     position: np.ndarray,
@@ -141,6 +170,7 @@ def limit_twist(
     elapsed_s: float,
     duration_s: float,
     limits: ArmLimits,
+    force: np.ndarray | None = None,
 ) -> np.ndarray:
     """Bring a TCP velocity command inside the arm's envelope (the policy in the module doc).
 
@@ -151,12 +181,14 @@ def limit_twist(
         elapsed_s: time since the previous command took effect (>= 0).
         duration_s: how long the new command will act if not replaced (> 0).
         limits: the envelope.
+        force: the measured force on the tool ``[fx, fy, fz]`` (N, base frame), or None
+            where the arm cannot measure it.
 
     Returns:
         The twist to send.
 
     Raises:
-        SafetyError: the request contains NaN or infinity.
+        SafetyError: the request, or the force reading, contains NaN or infinity.
     """
     v = np.asarray(twist, dtype=float).reshape(-1)
     if v.shape != (6,):
@@ -186,6 +218,16 @@ def limit_twist(
     ang = prev[3:] + _scale_to_norm(ang - prev[3:], limits.max_angular_accel_rad_s2 * dt)
     lin = _scale_to_norm(lin, limits.max_linear_speed_m_s)
     ang = _scale_to_norm(ang, limits.max_angular_speed_rad_s)
+    if force is not None:
+        f = np.asarray(force, dtype=float).reshape(-1)[:3]
+        if not np.all(np.isfinite(f)):
+            raise SafetyError(f"refused a TCP velocity command: the tool force reading "
+                              f"{f.tolist()} is not finite")
+        lin = wall_cap(_scale_to_norm(_away_from_contact(lin, f, limits.max_tcp_force_n),
+                                      limits.max_linear_speed_m_s))
+        n = float(np.linalg.norm(f))
+        if n > limits.max_tcp_force_n and float(lin @ f) < 0.0:
+            lin = np.zeros(3)  # at a wall the cap turned it back into the contact: stand still
     lin = wall_cap(lin)  # the hard guarantee, after the acceleration ramp
     return np.concatenate([lin, ang])
 
@@ -258,6 +300,9 @@ class Arm(abc.ABC):
         self._last_time = -math.inf
         self._last_until = -math.inf
         self.commands_sent = 0
+        self.force_limited = 0
+        """Velocity commands sent while the tool force exceeded ``max_tcp_force_n`` (their
+        push into the contact removed)."""
 
     # public API (final) -------------------------------------------------------
 
@@ -268,6 +313,12 @@ class Arm(abc.ABC):
     def tcp_velocity(self) -> np.ndarray:
         """The present TCP twist ``[vx, vy, vz, wx, wy, wz]`` as the arm reports it."""
         return self._read_tcp_velocity()
+
+    def tcp_force(self) -> np.ndarray | None:
+        """The force the environment exerts on the tool, ``[fx, fy, fz]`` in N (base frame),
+        or None where the arm cannot measure it."""
+        force = self._read_tcp_force()
+        return None if force is None else np.asarray(force, dtype=float).reshape(-1)[:3]
 
     def set_tcp_velocity(self, twist: np.ndarray | list[float], duration_s: float) -> np.ndarray:
         """Command a TCP velocity for ``duration_s`` (like ``speedL``), inside the envelope.
@@ -280,7 +331,7 @@ class Arm(abc.ABC):
             The twist actually sent (clamped).
 
         Raises:
-            SafetyError: non-finite command.
+            SafetyError: non-finite command or tool force reading.
         """
         if not (math.isfinite(duration_s) and duration_s > 0):
             raise SafetyError(f"refused a TCP velocity command with duration {duration_s}")
@@ -294,8 +345,11 @@ class Arm(abc.ABC):
                 _shrink(previous[:3], self.limits.max_linear_accel_m_s2 * overtime),
                 _shrink(previous[3:], self.limits.max_angular_accel_rad_s2 * overtime)])
         elapsed = t - self._last_time if math.isfinite(self._last_time) else duration_s
-        sent = limit_twist(twist, self.tcp_pose().position, previous, elapsed, duration_s,
-                           self.limits)
+        position = self.tcp_pose().position
+        force = self.tcp_force()
+        sent = limit_twist(twist, position, previous, elapsed, duration_s, self.limits, force)
+        if force is not None and float(np.linalg.norm(force)) > self.limits.max_tcp_force_n:
+            self.force_limited += 1
         self._send_tcp_velocity(sent, self.limits.max_linear_accel_m_s2, duration_s)
         self._last_twist, self._last_time, self._last_until = sent, t, t + duration_s
         self.commands_sent += 1
@@ -344,6 +398,9 @@ class Arm(abc.ABC):
 
     def _read_tcp_velocity(self) -> np.ndarray:
         return self._last_twist.copy()
+
+    def _read_tcp_force(self) -> np.ndarray | None:
+        return None
 
     @abc.abstractmethod
     def _send_tcp_velocity(self, twist: np.ndarray, accel_m_s2: float, duration_s: float) -> None:

@@ -145,6 +145,7 @@ class Robot:
         self.major, self.minor = major, minor
         self.pose = list(pose)
         self.twist = [0.0] * 6
+        self.force = [0.0] * 6  # what a test says the environment pushes on the tool with
         self.mode = "idle"  # idle | speed | servo | move | brake
         self.speed_target = [0.0] * 6
         self.accel = 0.5
@@ -182,6 +183,8 @@ class Robot:
             return tuple(self.pose)
         if name in ("actual_TCP_speed", "target_TCP_speed"):
             return tuple(self.twist)
+        if name == "actual_TCP_force":
+            return tuple(self.force)
         if name == "robot_mode":
             return ROBOT_MODE_RUNNING
         if name == "safety_mode":
@@ -623,6 +626,9 @@ class Emulator:
             elif op == "set_pose":
                 with r.lock:
                     r.pose = list(req["pose"])
+            elif op == "set_force":
+                with r.lock:
+                    r.force = [float(v) for v in req["force"]]
             elif op == "die":
                 f.write(b'{"ok": true}\n')
                 f.flush()

@@ -5,7 +5,8 @@ The TCP rides on six joints of :class:`~cabletree.backends.pybullet.gripper.Movi
 the commanded twist exactly (a UR5 under ``speedL`` tracks its TCP velocity within a few mm/s;
 its joints are not modelled). Like the controller box, the arm ramps to each new velocity at
 the acceleration given with the command and brakes to rest when a command's duration runs out.
-Limits (workspace, speed, acceleration) are enforced once, in ``backends/base.py``.
+Limits (workspace, speed, acceleration, contact force) are enforced once, in
+``backends/base.py``; the force at the tool is the sum of the contact forces on the gripper.
 """
 
 from __future__ import annotations
@@ -189,6 +190,17 @@ class SimArm(Arm):
 
     def _read_tcp_velocity(self) -> np.ndarray:
         return self._applied.copy()
+
+    def _read_tcp_force(self) -> np.ndarray:
+        # A wrist force sensor's view: every contact on the gripper's links (pads on the
+        # cable, fingers on the jack), summed. Only the normal forces: the squeeze on the
+        # cable cancels between the two pads, and ramming a fixture is a normal force.
+        force = np.zeros(3)
+        own = self.body.body
+        for cp in p.getContactPoints(bodyA=own, physicsClientId=self.client):
+            if cp[2] != own:  # not the fingers on each other
+                force += cp[9] * np.asarray(cp[7])  # normal force, on B's normal toward A
+        return force
 
     def _send_tcp_velocity(self, twist: np.ndarray, accel_m_s2: float, duration_s: float) -> None:
         self._goal = np.asarray(twist, float).copy()

@@ -36,8 +36,9 @@ __all__ = ["RECEIVE_VARIABLES", "URArm", "probe_ur"]
 
 RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT = 30004, 29999, 30003
 
-RECEIVE_VARIABLES = ["timestamp", "actual_TCP_pose", "actual_TCP_speed", "robot_mode",
-                     "safety_mode", "safety_status_bits", "robot_status_bits", "runtime_state"]
+RECEIVE_VARIABLES = ["timestamp", "actual_TCP_pose", "actual_TCP_speed", "actual_TCP_force",
+                     "robot_mode", "safety_mode", "safety_status_bits", "robot_status_bits",
+                     "runtime_state"]
 """The RTDE outputs the receive interface subscribes to (all the checks need, nothing more)."""
 
 SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY",
@@ -258,6 +259,12 @@ class URArm(Arm):
     def _read_tcp_velocity(self) -> np.ndarray:
         self.check()
         return np.asarray(self._receive.getActualTCPSpeed(), dtype=float)
+
+    def _read_tcp_force(self) -> np.ndarray:
+        # The controller's estimate of the force at the tool (CB3: from the joint currents,
+        # e-series: the wrist sensor). No check() of its own: set_tcp_velocity reads the pose
+        # (which checks the robot) in the same cycle.
+        return np.asarray(self._receive.getActualTCPForce()[:3], dtype=float)
 
     def _send_tcp_velocity(self, twist: np.ndarray, accel_m_s2: float, duration_s: float) -> None:
         self.check()

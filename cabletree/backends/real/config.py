@@ -192,7 +192,8 @@ _GRIPPER_KEYS = ("port", "baudrate", "id", "zero_offset_ticks", "m_per_tick", "m
                  "min_width_m", "max_width_m", "retries")
 _SENSOR_KEYS = ("source", "crop_px", "reference_frames", "calibration", "mm_per_px")
 _LIMIT_KEYS = ("workspace_min", "workspace_max", "max_linear_speed_m_s",
-               "max_angular_speed_rad_s", "max_linear_accel_m_s2", "max_angular_accel_rad_s2")
+               "max_angular_speed_rad_s", "max_linear_accel_m_s2", "max_angular_accel_rad_s2",
+               "max_tcp_force_n")
 _TOP_KEYS = ("arm", "moving_gripper", "fixed_gripper", "sensors", "limits", "landmarks")
 
 
