@@ -58,6 +58,9 @@ class RunResult:
             plug): ``depth_m`` (pin tip below the jack's top face), ``radial_offset_m`` (tip
             from the bore axis), ``tilt_rad`` (pin against the bore axis), ``seated``. It
             tells a miss that went in short or off the axis from one that stayed out.
+        force_limited_commands: arm velocity commands sent while the force on the tool
+            exceeded the safety limit (``max_tcp_force_n``), their push into the contact
+            replaced by a retreat; 0 on an arm that does not measure the force.
     """
 
     status: str
@@ -79,6 +82,7 @@ class RunResult:
     messages: dict[str, str] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
     plug: dict[str, Any] | None = None
+    force_limited_commands: int = 0
     exception: BaseException | None = field(default=None, repr=False, compare=False)
 
     def to_json(self) -> dict[str, Any]:
@@ -327,4 +331,13 @@ def _summary(context: RobotContext, status: str, ticks: int, sim_time_s: float,
         messages=context.messages(),
         extra=dict(stats.extra),
         plug=truth["plug"],
+        force_limited_commands=_force_limited(context.backend),
     )
+
+
+def _force_limited(backend: Any) -> int:
+    """The arm's count of force-limited commands (0 when the arm cannot be reached)."""
+    try:
+        return int(getattr(backend.arm, "force_limited", 0))
+    except Exception:  # a faulted or closed hardware arm: the summary must still be made
+        return 0

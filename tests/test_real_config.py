@@ -44,6 +44,7 @@ def test_the_example_loads_with_its_documented_values():
     assert calib.is_absolute() and calib.parent.parent == EXAMPLE.parent
     assert cfg.landmarks["jack"].x == pytest.approx(0.45)
     assert cfg.limits.arm.workspace_max == (0.60, 0.25, 0.80)
+    assert cfg.limits.arm.max_tcp_force_n == pytest.approx(100.0)
 
 
 def test_defaults_fill_a_minimal_file(tmp_path):
@@ -97,6 +98,11 @@ def test_bad_limits_are_reported(tmp_path):
     text = MINIMAL + "limits:\n  workspace_min: [0, 0]\n"
     with pytest.raises(ConfigError, match=r"hw\.yaml:12:.*limits\.workspace_min.*3 finite"):
         load_hardware(write(tmp_path, text))
+    text = MINIMAL + "limits:\n  max_tcp_force_n: -5\n"
+    with pytest.raises(ConfigError, match=r"limits\.max_tcp_force_n"):
+        load_hardware(write(tmp_path, text))
+    text = MINIMAL + "limits:\n  max_tcp_force_n: 40\n"
+    assert load_hardware(write(tmp_path, text)).limits.arm.max_tcp_force_n == 40.0
 
 
 def test_missing_file_is_a_config_error(tmp_path):

@@ -268,7 +268,9 @@ def test_run_json_fields_are_all_there(load_tree, kinematic_context):
     out = run_tree(root, kinematic_context).to_json()
     for key in ("status", "followed_fraction", "regrasps", "emergency_regrasps",
                 "distance_per_regrasp_m", "mean_speed_m_s", "plug_detected", "inserted",
-                "sim_time_s", "wall_time_s", "seed", "cable", "controller"):
+                "sim_time_s", "wall_time_s", "seed", "cable", "controller",
+                "force_limited_commands"):
         assert key in out
+    assert out["force_limited_commands"] == 0  # nothing touched, nothing limited
     assert out["cable"] == "headphone" and out["controller"] == "lqr"
     assert out["followed_fraction"] is None  # the kinematic backend has no ground truth
