@@ -302,7 +302,7 @@ class Arm(abc.ABC):
         self.commands_sent = 0
         self.force_limited = 0
         """Velocity commands sent while the tool force exceeded ``max_tcp_force_n`` (their
-        push into the contact removed)."""
+        push into the contact replaced by a retreat)."""
 
     # public API (final) -------------------------------------------------------
 
