@@ -151,12 +151,10 @@ MAX_FORCE_BACKOFF_M_S = 0.005
 """Bound on that backing-off speed."""
 
 
-def _away_from_contact(lin: np.ndarray, force: np.ndarray, limit_n: float) -> np.ndarray:
-    """``lin`` with no component against ``force`` when ``|force| > limit_n``, backing away
-    from the contact in proportion to the excess (:data:`FORCE_BACKOFF_M_S_PER_N`)."""
-    n = float(np.linalg.norm(force))
-    if not n > limit_n:
-        return lin
+def _away_from_contact(lin: np.ndarray, force: np.ndarray, n: float, limit_n: float
+                       ) -> np.ndarray:
+    """``lin`` with no component against ``force`` (of magnitude ``n > limit_n``), backing
+    away from the contact in proportion to the excess (:data:`FORCE_BACKOFF_M_S_PER_N`)."""
     away = force / n  # the direction in which the contact pushes the tool
     into = float(lin @ away)
     backoff = min(FORCE_BACKOFF_M_S_PER_N * (n - limit_n), MAX_FORCE_BACKOFF_M_S)
@@ -218,17 +216,20 @@ def limit_twist(
     ang = prev[3:] + _scale_to_norm(ang - prev[3:], limits.max_angular_accel_rad_s2 * dt)
     lin = _scale_to_norm(lin, limits.max_linear_speed_m_s)
     ang = _scale_to_norm(ang, limits.max_angular_speed_rad_s)
+    pushed_by = None  # the tool force, when it is over the limit
     if force is not None:
         f = np.asarray(force, dtype=float).reshape(-1)[:3]
         if not np.all(np.isfinite(f)):
             raise SafetyError(f"refused a TCP velocity command: the tool force reading "
                               f"{f.tolist()} is not finite")
-        lin = wall_cap(_scale_to_norm(_away_from_contact(lin, f, limits.max_tcp_force_n),
-                                      limits.max_linear_speed_m_s))
         n = float(np.linalg.norm(f))
-        if n > limits.max_tcp_force_n and float(lin @ f) < 0.0:
-            lin = np.zeros(3)  # at a wall the cap turned it back into the contact: stand still
+        if n > limits.max_tcp_force_n:
+            pushed_by = f
+            lin = _scale_to_norm(_away_from_contact(lin, f, n, limits.max_tcp_force_n),
+                                 limits.max_linear_speed_m_s)
     lin = wall_cap(lin)  # the hard guarantee, after the acceleration ramp
+    if pushed_by is not None and float(lin @ pushed_by) < 0.0:
+        lin = np.zeros(3)  # at a wall the cap turned it back into the contact: stand still
     return np.concatenate([lin, ang])
 
 
