@@ -134,3 +134,20 @@ def test_the_costliest_trials_start_first_and_the_records_keep_their_order(tmp_p
                      progress=False)
     assert log.read_text().split() == ["long", "mid", "short", "short2"]
     assert [r["key"] for r in out] == [t.key for t in ts]
+
+
+def test_a_trial_shared_by_two_suites_runs_once_and_is_shown_in_both(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(HERE)
+    log = tmp_path / "order.txt"
+    cond = {"name": "shared", "log": str(log), "speed_m_s": 0.025}
+    ts = [Trial("a", dict(cond), 0), Trial("b", dict(cond), 0, seed_suite="a"),
+          Trial("b", {**cond, "name": "own"}, 0)]
+    assert ts[0].seed == ts[1].seed and ts[0].key == ts[1].key
+    assert ts[1].seed != Trial("b", dict(cond), 0).seed  # without a home suite: b's own seed
+    out = run_trials(ts, "bench_dummy_trials:logging_trial", tmp_path / "out", jobs=1,
+                     progress=False)
+    assert log.read_text().split() == ["shared", "own"]
+    assert [r["suite"] for r in out] == ["a", "b", "b"]
+    assert [r["seed_suite"] for r in out] == ["a", "a", "b"]
+    assert out[0]["followed_fraction"] == out[1]["followed_fraction"]
+    assert len(list((tmp_path / "out" / "trials").glob("*.json"))) == 2

@@ -37,6 +37,22 @@ def test_suites_cover_the_papers_conditions():
     assert {"10% drops", "50 ms latency", "drops + latency"} <= faults
 
 
+def test_a_condition_shared_by_suites_keeps_its_first_suites_seeds():
+    cond = {"tree": "follow_cable.yaml", "controller": "lqr", "cable": "usb_nylon",
+            "speed_m_s": 0.025}
+    parts = [SUITES[name].trials(5) for name in ("controllers", "velocities", "cables")]
+    seeds = [[t.seed for t in ts if t.condition == cond] for ts in parts]
+    assert len(seeds[0]) == 5 and seeds[0] == seeds[1] == seeds[2]
+    assert len(set(seeds[0])) == 5
+    # the other conditions keep their own suite's seeds
+    for ts in parts[1:]:
+        for t in ts:
+            if t.condition != cond:
+                assert t.seed_suite is None and t.home == t.suite
+    every = [t for ts in parts for t in ts] + SUITES["insertion"].trials(5)
+    assert len({t.key for t in every}) == len(every) - 10
+
+
 def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):
     tree = tmp_path / "tiny.yaml"
     tree.write_text(TINY_TREE)

@@ -73,17 +73,27 @@ class Trial:
         cost: relative expected run time (not part of the trial's identity: its seed and
             key ignore it); the local and dask executors start the costliest trials first,
             so the last ones to finish are short and no worker idles long at the end.
+        seed_suite: the suite whose name seeds and keys the trial, when it is not ``suite``:
+            suites that share a condition give it one home suite, so the condition's trials
+            are the same runs (same seeds, same files) in every suite that shows them, and
+            :func:`run_trials` runs each of them once.
     """
 
     suite: str
     condition: dict[str, Any] = field(hash=False)
     index: int = 0
     cost: float = field(default=1.0, compare=False)
+    seed_suite: str | None = None
+
+    @property
+    def home(self) -> str:
+        """The suite name in the trial's identity (``seed_suite``, else ``suite``)."""
+        return self.seed_suite or self.suite
 
     @property
     def seed(self) -> int:
         """Seed of this trial (see :func:`trial_seed`)."""
-        return trial_seed(self.suite, self.condition, self.index)
+        return trial_seed(self.home, self.condition, self.index)
 
     @property
     def condition_label(self) -> str:
@@ -96,7 +106,7 @@ class Trial:
         label = re.sub(r"[^A-Za-z0-9_.=-]+", "_", self.condition_label)[:80]
         digest = hashlib.sha1(json.dumps(self.condition, sort_keys=True, default=str)
                               .encode()).hexdigest()[:8]
-        return f"{self.suite}__{label}__{digest}__{self.index:03d}"
+        return f"{self.home}__{label}__{digest}__{self.index:03d}"
 
 
 def _resolve(fn_path: str) -> Callable[[dict[str, Any], int], dict[str, Any]]:
@@ -129,7 +139,8 @@ def _load_done(trial_dir: Path) -> dict[str, dict[str, Any]]:
 
 
 def _record(trial: Trial, result: Mapping[str, Any]) -> dict[str, Any]:
-    rec = {"key": trial.key, "suite": trial.suite, "index": trial.index, "seed": trial.seed,
+    rec = {"key": trial.key, "suite": trial.suite, "seed_suite": trial.home,
+           "index": trial.index, "seed": trial.seed,
            **{f"condition_{k}": v for k, v in trial.condition.items()}}
     rec.update(result)
     rec["seed"] = trial.seed
@@ -163,7 +174,9 @@ def run_trials(
 
     Returns:
         One record per trial, in the order of ``trials``: the trial function's fields plus
-        ``key``, ``suite``, ``index``, ``seed`` and the condition.
+        ``key``, ``suite``, ``seed_suite``, ``index``, ``seed`` and the condition. Trials
+        with the same key (a condition shared by several suites) run once; each gets a copy
+        of the record with its own ``suite``.
     """
     out = Path(out_dir)
     trial_dir = out / "trials"
@@ -174,7 +187,10 @@ def run_trials(
                           str(out)) from None
     done = _load_done(trial_dir)
     # costliest first (stable: equal costs keep their order); the records keep ``trials``'s
-    todo = sorted((t for t in trials if t.key not in done), key=lambda t: -t.cost)
+    unique: dict[str, Trial] = {}  # a trial shown by several suites runs once
+    for t in trials:
+        unique.setdefault(t.key, t)
+    todo = sorted((t for t in unique.values() if t.key not in done), key=lambda t: -t.cost)
     if executor not in ("local", "dask"):
         raise ConfigError(f"unknown executor '{executor}' (local or dask)")
 
@@ -183,7 +199,7 @@ def run_trials(
         atomic_write_text(trial_dir / f"{trial.key}.json", json.dumps(rec, default=float))
         done[trial.key] = rec
 
-    with _Progress(len(trials), len(trials) - len(todo), enabled=progress) as bar:
+    with _Progress(len(unique), len(unique) - len(todo), enabled=progress) as bar:
         if todo and executor == "dask":
             _run_dask(todo, trial_fn, jobs, scheduler, finish, bar)
         elif todo and jobs <= 1:
@@ -192,7 +208,7 @@ def run_trials(
                 bar.advance(t)
         elif todo:
             _run_local(todo, trial_fn, jobs, finish, bar)
-    records = [done[t.key] for t in trials]
+    records = [{**done[t.key], "suite": t.suite, "seed_suite": t.home} for t in trials]
     atomic_write_text(out / "results.json", json.dumps({"trials": records}, indent=1,
                                                         default=float))
     return records

@@ -12,6 +12,10 @@ faults         lqr on usb_nylon under tactile drops, latency, noise, gripper lag
 all            controllers, velocities, cables and insertion, one report
 =============  ==============================================================================
 
+A condition that several suites share (LQR on usb_nylon at 0.025 m/s is in controllers,
+velocities and cables) is seeded by the first of them (:func:`home_suite`): its trials are
+the same runs in every table, and ``bench all`` runs them once.
+
 Outputs in ``--out DIR``: ``trials/`` (one JSON per finished trial: reruns skip them),
 ``results.json``, ``report.md`` (mean ± std per condition, the command line, versions) and
 PNG plots (the paper's three normalised metrics as grouped bars; top views of the gripper's
@@ -38,7 +42,7 @@ from cabletree.cables import PAPER_CABLES
 from cabletree.errors import ConfigError
 from cabletree.faults import load_faults
 
-__all__ = ["SUITES", "PaperSuite", "Sweep"]
+__all__ = ["SUITES", "PaperSuite", "Sweep", "home_suite"]
 
 TRIAL_FN = "cabletree.bench.trials:run_trial"
 
@@ -113,8 +117,10 @@ class PaperSuite:
         return [{**c, self.sweep.key: v} for c in self.conditions for v in dict.fromkeys(values)]
 
     def trials(self, n: int, args: argparse.Namespace | None = None) -> list[Trial]:
-        """The trials of this suite (with ``args``: its sweep option applied)."""
-        return [Trial(self.name, c, i, cost=self.cost)
+        """The trials of this suite (with ``args``: its sweep option applied); a condition
+        that an earlier suite of :data:`SUITES` also has keeps that suite's seeds
+        (:func:`home_suite`)."""
+        return [Trial(self.name, c, i, cost=self.cost, seed_suite=home_suite(c, self.name))
                 for c in self.conditions_for(args) for i in range(n)]
 
     def run(self, args: argparse.Namespace) -> dict[str, Any]:
@@ -124,6 +130,28 @@ class PaperSuite:
     def summarise(self, result: dict[str, Any]) -> str:
         """A text table of the aggregates."""
         return summarise(result)
+
+
+def home_suite(condition: dict[str, Any], suite: str) -> str | None:
+    """The suite that seeds a condition shared by several paper suites.
+
+    LQR on usb_nylon at 0.025 m/s is a row of the controllers, velocities and cables
+    experiments alike; it is one experiment, so its trials are run once (``bench all``) and
+    are the same runs in each table, and ``bench velocities`` alone gives the same numbers
+    for it as ``bench all``.
+
+    Args:
+        condition: a condition of ``suite``.
+        suite: the suite asking.
+
+    Returns:
+        The first suite in :data:`SUITES` with an equal condition, if that is not ``suite``
+        itself; None otherwise (the trial is seeded by ``suite``).
+    """
+    for name, other in SUITES.items():
+        if condition in other.conditions:
+            return None if name == suite else name
+    return None
 
 
 def configure_common(parser: argparse.ArgumentParser, default_trials: int) -> None:
@@ -180,7 +208,7 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
         if traj is not None:
             images.append(traj.name)
     title = suites[0].title if len(suites) == 1 else "cabletree: the paper's experiments"
-    notes = [n for s in suites for n in s.notes]
+    notes = [n for s in suites for n in s.notes] + _shared_notes(trials)
     report = write_report(out, title, aggregates, notes=notes, images=images)
     if args.report:
         dest = Path(args.report)
@@ -193,6 +221,23 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
             text = text.replace(f"]({name})", f"]({img_dir.name}/{name})")
         dest.write_text(text)
     return {"trials": records, "aggregates": aggregates}
+
+
+def _shared_notes(trials: list[Trial]) -> list[str]:
+    """One report note per condition shown by a suite other than the one that seeds it."""
+    shown: dict[tuple[str, str], list[str]] = {}
+    for t in trials:
+        if t.seed_suite is not None:
+            names = shown.setdefault((_label(t.condition), t.home), [])
+            if t.suite not in names:
+                names.append(t.suite)
+    return [f"Shared trials: {label} is run once, with the {home} suite's seeds, and shown "
+            f"in the {' and '.join(names)} rows too." for (label, home), names in shown.items()]
+
+
+def _label(condition: dict[str, Any]) -> str:
+    return (f"{condition.get('controller')} on {condition.get('cable')} at "
+            f"{condition.get('speed_m_s')} m/s")
 
 
 def summarise(result: dict[str, Any]) -> str:
