@@ -75,6 +75,7 @@ def test_aggregate_report_and_plots(tmp_path, monkeypatch):
                           images=[png.name, traj.name])
     text = report.read_text()
     assert "Command: `cabletree bench demo`" in text and "| lqr |" in text
+    assert f"({os.cpu_count()} CPUs)" in text  # bench timings need the machine's size
     import cv2
 
     for p in (png, traj):

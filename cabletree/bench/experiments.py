@@ -15,6 +15,7 @@ import hashlib
 import importlib
 import json
 import math
+import os
 import re
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -385,8 +386,8 @@ def write_report(out_dir: str | Path, title: str, aggregates: Sequence[Mapping[s
     out = Path(out_dir)
     cmd = " ".join(["cabletree", *(argv if argv is not None else sys.argv[1:])])
     lines = [f"# {title}", "", f"Command: `{cmd}`", "",
-             f"cabletree {__version__}, Python {platform.python_version()}, "
-             f"{platform.machine()}, {_versions()}", ""]
+             f"cabletree {__version__}{_git_revision()}, Python {platform.python_version()}, "
+             f"{platform.machine()} ({os.cpu_count()} CPUs), {_versions()}", ""]
     lines += list(notes) + ([""] if notes else [])
     shown = [m for m in ("followed_fraction", "distance_per_regrasp_norm", "velocity_norm",
                          "regrasps", "emergency_regrasps", "inserted", "false_plug_detection",
@@ -412,6 +413,23 @@ def write_report(out_dir: str | Path, title: str, aggregates: Sequence[Mapping[s
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path
+
+
+def _git_revision() -> str:
+    """`` (git abc1234)`` for a package run from a git checkout (``-dirty`` with local
+    changes), else an empty string."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                "--untracked-files=no"], capture_output=True, text=True,
+                               timeout=5, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return f" (git {rev}{'-dirty' if dirty else ''})" if rev else ""
 
 
 def _versions() -> str:
