@@ -76,7 +76,10 @@ class RegraspConfig:
             bent the short stretch down ~18 mm at the fixed jaws, and the jaws yanked it up
             when closing, forcing the moving fingers open).
         release_width_m: moving gripper opening above its grip width while re-centring.
-        move_speed_m_s: speed of the return and re-centring moves.
+        move_speed_m_s: speed of the return move (and of a hand-over retry's move across);
+            the sideways re-centring move has its own, slow speed. 0.2 m/s, within the
+            sim's 0.25 m/s limit and far below a UR5's; at the earlier 0.12 m/s the return
+            took 3.6 of a regular regrasp's 5.6 s.
         settle_s: time the fingers must be still to count as settled.
         calm_s: wait after the fixed gripper closes, before sensing.
         min_progress_m: a regrasp asked for before the cable has slid this far since the
@@ -132,6 +135,9 @@ class RegraspConfig:
             side of the fixed jaws, the regrasp failed, and the follow then carried the
             unanchored cable along for 54 s to the workspace bound).
         max_handover_shift_m: the retry's sideways move at most.
+        fixed_release_m: how far the fixed gripper opens beyond its grip width to let go
+            (None: fully, to 100 mm in the sim, which took 0.6 s and closing again from there
+            another 0.5 s of every regrasp).
     """
 
     hold_current_ma = 1000.0
@@ -139,7 +145,7 @@ class RegraspConfig:
     grip_current_ma = 300.0
     return_offset_m = 0.025
     release_width_m = 0.002
-    move_speed_m_s = 0.12
+    move_speed_m_s = 0.2
     settle_s = 0.15
     calm_s = 0.3
     min_progress_m = 0.005
@@ -155,6 +161,7 @@ class RegraspConfig:
     max_straighten_rad = math.radians(6.0)
     straighten_kinds: tuple[str, ...] = ("emergency",)
     handover_retries = 1
+    fixed_release_m: float | None = 0.010
     max_handover_shift_m = 0.03
 
 
@@ -229,7 +236,7 @@ class RegraspSkill:
         self._phases = [
             ("hold", lambda: self.moving.start_grasp(cfg.hold_current_ma, settle_s=cfg.settle_s),
              self.moving.step),
-            ("open fixed", lambda: self.fixed.start_open(settle_s=0.05), self.fixed.step),
+            ("open fixed", self._start_open_fixed, self.fixed.step),
             ("return", lambda: self.motion.start_move(back, speed_m_s=cfg.move_speed_m_s,
                                                       timeout_s=15.0,
                                                       keep_orientation=turn == 0.0),
@@ -325,6 +332,11 @@ class RegraspSkill:
         self._phase_start = self.backend.clock.now()
         self.message = f"{self.kind} regrasp: {name}"
         starter()
+
+    def _start_open_fixed(self) -> None:
+        gap = self.config.fixed_release_m
+        width = None if gap is None else self.fixed.gripper.width() + gap
+        self.fixed.start_open(width, settle_s=0.05)
 
     def _start_sense(self) -> None:
         self._moving_y = 0.0
