@@ -135,9 +135,6 @@ class RegraspConfig:
             side of the fixed jaws, the regrasp failed, and the follow then carried the
             unanchored cable along for 54 s to the workspace bound).
         max_handover_shift_m: the retry's sideways move at most.
-        fixed_release_m: how far the fixed gripper opens beyond its grip width to let go
-            (None: fully, to 100 mm in the sim, which took 0.6 s and closing again from there
-            another 0.5 s of every regrasp).
     """
 
     hold_current_ma = 1000.0
@@ -161,7 +158,6 @@ class RegraspConfig:
     max_straighten_rad = math.radians(6.0)
     straighten_kinds: tuple[str, ...] = ("emergency",)
     handover_retries = 1
-    fixed_release_m: float | None = 0.010
     max_handover_shift_m = 0.03
 
 
@@ -236,7 +232,7 @@ class RegraspSkill:
         self._phases = [
             ("hold", lambda: self.moving.start_grasp(cfg.hold_current_ma, settle_s=cfg.settle_s),
              self.moving.step),
-            ("open fixed", self._start_open_fixed, self.fixed.step),
+            ("open fixed", lambda: self.fixed.start_open(settle_s=0.05), self.fixed.step),
             ("return", lambda: self.motion.start_move(back, speed_m_s=cfg.move_speed_m_s,
                                                       timeout_s=15.0,
                                                       keep_orientation=turn == 0.0),
@@ -332,11 +328,6 @@ class RegraspSkill:
         self._phase_start = self.backend.clock.now()
         self.message = f"{self.kind} regrasp: {name}"
         starter()
-
-    def _start_open_fixed(self) -> None:
-        gap = self.config.fixed_release_m
-        width = None if gap is None else self.fixed.gripper.width() + gap
-        self.fixed.start_open(width, settle_s=0.05)
 
     def _start_sense(self) -> None:
         self._moving_y = 0.0
