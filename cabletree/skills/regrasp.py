@@ -76,10 +76,7 @@ class RegraspConfig:
             bent the short stretch down ~18 mm at the fixed jaws, and the jaws yanked it up
             when closing, forcing the moving fingers open).
         release_width_m: moving gripper opening above its grip width while re-centring.
-        move_speed_m_s: speed of the return move (and of a hand-over retry's move across);
-            the sideways re-centring move has its own, slow speed. 0.2 m/s, within the
-            sim's 0.25 m/s limit and far below a UR5's; at the earlier 0.12 m/s the return
-            took 3.6 of a regular regrasp's 5.6 s.
+        move_speed_m_s: speed of the return and re-centring moves.
         settle_s: time the fingers must be still to count as settled.
         calm_s: wait after the fixed gripper closes, before sensing.
         min_progress_m: a regrasp asked for before the cable has slid this far since the
@@ -142,7 +139,7 @@ class RegraspConfig:
     grip_current_ma = 300.0
     return_offset_m = 0.025
     release_width_m = 0.002
-    move_speed_m_s = 0.2
+    move_speed_m_s = 0.12
     settle_s = 0.15
     calm_s = 0.3
     min_progress_m = 0.005
