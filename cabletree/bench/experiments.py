@@ -416,8 +416,8 @@ def write_report(out_dir: str | Path, title: str, aggregates: Sequence[Mapping[s
 
 
 def _git_revision() -> str:
-    """`` (git abc1234)`` for a package run from a git checkout (``-dirty`` with local
-    changes), else an empty string."""
+    """`` (git abc1234)`` for a package run from a git checkout (``-dirty`` when the code,
+    ``cabletree/`` or ``trees/``, has local changes), else an empty string."""
     import subprocess
 
     root = Path(__file__).resolve().parents[2]
@@ -425,8 +425,9 @@ def _git_revision() -> str:
         rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
                              capture_output=True, text=True, timeout=5, check=True).stdout.strip()
         dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                "--untracked-files=no"], capture_output=True, text=True,
-                               timeout=5, check=True).stdout.strip()
+                                "--untracked-files=no", "--", "cabletree", "trees"],
+                               capture_output=True, text=True, timeout=5,
+                               check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return ""
     return f" (git {rev}{'-dirty' if dirty else ''})" if rev else ""
