@@ -51,6 +51,9 @@ def test_a_condition_shared_by_suites_keeps_its_first_suites_seeds():
                 assert t.seed_suite is None and t.home == t.suite
     every = [t for ts in parts for t in ts] + SUITES["insertion"].trials(5)
     assert len({t.key for t in every}) == len(every) - 10
+    # a user's own suite keeps its own seeds, whatever its conditions
+    own = PaperSuite("mine", "a user's suite", [dict(cond)]).trials(1)[0]
+    assert own.seed_suite is None and own.seed != seeds[0][0]
 
 
 def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):

@@ -146,8 +146,11 @@ def home_suite(condition: dict[str, Any], suite: str) -> str | None:
 
     Returns:
         The first suite in :data:`SUITES` with an equal condition, if that is not ``suite``
-        itself; None otherwise (the trial is seeded by ``suite``).
+        itself; None otherwise, and for a suite not in :data:`SUITES` (the trial is seeded
+        by ``suite``).
     """
+    if suite not in SUITES:
+        return None
     for name, other in SUITES.items():
         if condition in other.conditions:
             return None if name == suite else name
