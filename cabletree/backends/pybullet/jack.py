@@ -90,13 +90,8 @@ class Jack:
                                      basePosition=pose.position.tolist(),
                                      baseOrientation=rot.as_quat().tolist(),
                                      physicsClientId=client)
-            # only touching contacts reach the solver: with the pin in the bore and the
-            # housing on the top face, every box within PyBullet's breaking distance gave
-            # speculative contacts (57 a step on average while inserting, 134 while the pin
-            # settles, each a row set on the 48-link chain); measured on one insertion
-            # trial: 98 -> 54 s of wall time, the same seat
             p.changeDynamics(body, -1, lateralFriction=0.3, collisionMargin=1e-5,
-                             contactProcessingThreshold=0.0, physicsClientId=client)
+                             physicsClientId=client)
             p.setCollisionFilterGroupMask(body, -1, FIXTURE_GROUP, -1, physicsClientId=client)
             for other in self.bodies:
                 # the parts overlap where they meet and never move: without this PyBullet
