@@ -9,6 +9,17 @@ edge, so the lead-in cannot block the bore. A third ring, whose inner faces stan
 chamfer's top radius, makes the solid top face the plug's housing rests on (without it the
 housing slid down the outside of the tilted boxes and the pin went on into the bottom). A
 plate closes the bottom.
+
+The socket is the dearest contact in the simulator. With the pin in the bore it makes 57
+contact points a step on average, three quarters of them speculative (within PyBullet's
+breaking distance, not yet touching), and 134 while the pin settles, half of them
+speculative; each is solved through the cable's whole chain. The push costs ~3 s of wall
+time per simulated second against ~0.7 for a follow, and the five insertion trials take a
+quarter of ``bench all``'s worker time. Three cheaper variants, measured with ``bench
+insertion --trials 20`` (session 21), each roughly halved that cost and lost seats: only
+touching contacts in the solver (``contactProcessingThreshold`` 0: 13 of 20; 5e-5 m: 16 of 19
+when it was stopped) and 12 boxes a ring (14 of 18 when stopped), against 18 of 20. The lost
+trials ended with the pin off the bore's axis or short of the seat.
 """
 
 from __future__ import annotations
