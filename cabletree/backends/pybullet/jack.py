@@ -19,7 +19,7 @@ quarter of ``bench all``'s worker time. Three cheaper variants, measured with ``
 insertion --trials 20`` (session 21), each roughly halved that cost and lost seats: only
 touching contacts in the solver (``contactProcessingThreshold`` 0: 13 of 20; 5e-5 m: 16 of 19
 when it was stopped) and 12 boxes a ring (14 of 18 when stopped), against 18 of 20. The lost
-trials ended with the pin off the bore's axis or short of the seat.
+trials ended with the pin off the bore's axis or short of the seat, one with the plug out.
 """
 
 from __future__ import annotations
