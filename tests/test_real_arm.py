@@ -167,7 +167,7 @@ class TestMotionOnAHealthyArm:
             # under the fingers would: the downward part of the command becomes a slow lift,
             # the rest stays
             emulator.request("set_force", force=[0.0, 0.0, 1.5 * limit, 0.0, 0.0, 0.0])
-            time.sleep(0.05)
+            _await_force(healthy_arm, 1.5 * limit)
             assert healthy_arm.tcp_force() == pytest.approx([0.0, 0.0, 1.5 * limit])
             n = len(log_of(emulator, "speedL"))
             before = healthy_arm.force_limited
@@ -180,7 +180,7 @@ class TestMotionOnAHealthyArm:
             assert sent[-1][0] > 0.0  # along the contact: still allowed
             # below the limit the same command pushes down again
             emulator.request("set_force", force=[0.0, 0.0, 0.5 * limit, 0.0, 0.0, 0.0])
-            time.sleep(0.05)
+            _await_force(healthy_arm, 0.5 * limit)
             healthy_arm.set_tcp_velocity([0.01, 0.0, -0.02, 0, 0, 0], 0.05)
             assert log_of(emulator, "speedL")[-1]["xd"][2] < 0.0
         finally:
@@ -195,6 +195,15 @@ class TestMotionOnAHealthyArm:
         healthy_arm.stop()
         time.sleep(0.1)
         assert np.allclose(emulator.state()["twist"], 0.0)
+
+
+def _await_force(arm, fz_n: float, timeout_s: float = 2.0) -> None:
+    """Wait until the arm's streamed force reading shows ``fz_n`` upward (the emulator's
+    state reaches the client with the next RTDE packet; a loaded machine delays it: a fixed
+    50 ms wait once read the previous force)."""
+    deadline = time.monotonic() + timeout_s
+    while abs(arm.tcp_force()[2] - fz_n) > 1e-6 and time.monotonic() < deadline:
+        time.sleep(0.005)
 
 
 def test_watchdog_stops_the_arm_when_commands_stall(arm, emulator):
