@@ -91,6 +91,16 @@ def log_of(emulator, cmd: str) -> list[dict]:
     return [e for e in emulator.state()["log"] if e["cmd"] == cmd]
 
 
+def _await_log(emulator, cmd: str, count: int, timeout_s: float = 2.0) -> list[dict]:
+    """The emulator's log of ``cmd`` once it holds ``count`` entries (or after ``timeout_s``):
+    ur_rtde returns from a speedL before the controller has read it from its registers, and a
+    loaded machine delays that read (a log read at once once missed the last command)."""
+    deadline = time.monotonic() + timeout_s
+    while len(entries := log_of(emulator, cmd)) < count and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return entries
+
+
 def test_connects_and_reads_the_emulated_pose(arm, emulator):
     pose = arm.tcp_pose()
     assert np.allclose(pose.to_array(), START_POSE)
@@ -160,6 +170,20 @@ class TestMotionOnAHealthyArm:
         assert len(log_of(emulator, "moveL")) == len(moves)
 
 
+    def test_a_move_stopped_short_of_its_target_raises(self, healthy_arm, emulator):
+        # an obstacle ends the move 5 mm early, reported done: the arm waits for the streamed
+        # pose to show the arrival, then names where it stopped
+        target = Pose(0.33, 0.02, 0.38, 0.0, np.pi, 0.0)
+        emulator.request("obstruct", short_m=0.005)
+        try:
+            with pytest.raises(HardwareError, match=r"moveL stopped at .* short of"):
+                healthy_arm.move_to(target, speed_m_s=0.2, accel_m_s2=1.0)
+            assert not np.allclose(healthy_arm.tcp_pose().position, target.position, atol=1e-3)
+        finally:
+            emulator.request("clear")
+        healthy_arm.move_to(target, speed_m_s=0.2, accel_m_s2=1.0)  # unobstructed: arrives
+        assert np.allclose(healthy_arm.tcp_pose().position, target.position, atol=1e-3)
+
     def test_a_contact_force_over_the_limit_stops_the_push_into_it(self, healthy_arm, emulator):
         limit = healthy_arm.limits.max_tcp_force_n
         try:
@@ -174,15 +198,18 @@ class TestMotionOnAHealthyArm:
             for _ in range(10):
                 healthy_arm.set_tcp_velocity([0.01, 0.0, -0.02, 0, 0, 0], 0.05)
                 time.sleep(PERIOD_S)
-            sent = [e["xd"] for e in log_of(emulator, "speedL")[n:]]
+            sent = [e["xd"] for e in _await_log(emulator, "speedL", n + 10)[n:]]
             assert len(sent) == 10 and healthy_arm.force_limited == before + 10
             assert all(0.0 < v[2] <= MAX_FORCE_BACKOFF_M_S + 1e-12 for v in sent)  # backs off
             assert sent[-1][0] > 0.0  # along the contact: still allowed
             # below the limit the same command pushes down again
             emulator.request("set_force", force=[0.0, 0.0, 0.5 * limit, 0.0, 0.0, 0.0])
             _await_force(healthy_arm, 0.5 * limit)
-            healthy_arm.set_tcp_velocity([0.01, 0.0, -0.02, 0, 0, 0], 0.05)
-            assert log_of(emulator, "speedL")[-1]["xd"][2] < 0.0
+            time.sleep(0.05)  # the acceleration ramp: time to turn from the lift to a push
+            n = len(log_of(emulator, "speedL"))
+            out = healthy_arm.set_tcp_velocity([0.01, 0.0, -0.02, 0, 0, 0], 0.05)
+            assert out[2] < 0.0
+            assert _await_log(emulator, "speedL", n + 1)[n]["xd"][2] == pytest.approx(out[2])
         finally:
             emulator.request("set_force", force=[0.0] * 6)
             healthy_arm.stop()
@@ -192,8 +219,15 @@ class TestMotionOnAHealthyArm:
             healthy_arm.set_tcp_velocity([0.0, 0.05, 0, 0, 0, 0], 0.05)
             time.sleep(PERIOD_S)
         assert emulator.state()["twist"][1] > 0.01
+        n = len(log_of(emulator, "speedStop"))
         healthy_arm.stop()
-        time.sleep(0.1)
+        assert len(_await_log(emulator, "speedStop", n + 1)) == n + 1  # stop() sent the brake
+        # braking from 0.05 m/s at the default deceleration takes ~0.1 s of the emulator's
+        # time, which a loaded machine stretches: wait for rest, 2 s at most
+        deadline = time.monotonic() + 2.0
+        while (not np.allclose(emulator.state()["twist"], 0.0)
+               and time.monotonic() < deadline):
+            time.sleep(0.01)
         assert np.allclose(emulator.state()["twist"], 0.0)
 
 
@@ -250,20 +284,28 @@ def test_protective_stop_raises_within_a_cycle_and_no_motion_follows(arm, emulat
     arm.stop()  # stopping stays allowed after a fault
 
 
+def _until_raised(call, timeout_s: float = 2.0) -> None:
+    """Call ``call`` every 10 ms until it raises, for at most ``timeout_s`` (the emulator's
+    new state reaches the client with a later RTDE packet; on a loaded machine, later than a
+    fixed wait). Returns normally if it never raised."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        call()
+        time.sleep(0.01)
+
+
 def test_emergency_stop_is_a_safety_error(arm, emulator):
     arm.tcp_pose()
     emulator.request("emergency_stop")
-    time.sleep(0.05)
     with pytest.raises(SafetyError, match="emergency-stopped"):
-        arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+        _until_raised(lambda: arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05))
 
 
 def test_a_safeguard_stop_is_a_safety_error(arm, emulator):
     arm.tcp_pose()
     emulator.request("safety_mode", mode=5)
-    time.sleep(0.05)
     with pytest.raises(SafetyError, match="safety mode SAFEGUARD_STOP"):
-        arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05)
+        _until_raised(lambda: arm.set_tcp_velocity([0.01, 0, 0, 0, 0, 0], 0.05))
 
 
 def test_a_robot_stopped_before_connecting_is_refused(emulator):

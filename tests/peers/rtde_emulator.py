@@ -21,8 +21,9 @@ Fault switches come over a small JSON-lines control socket (its port is printed 
 ``READY <port>``): ``protective_stop``, ``emergency_stop``, ``safety_mode`` (report
 another safety mode, e.g. 5 = safeguard stop), ``clear``, ``freeze`` (the controller
 hangs: data keeps streaming but its timestamp and state stop, commands are ignored), ``drop``
-(a pulled cable: every connection closed, new ones refused for ``hold_s``),
-``die`` (exit at once), ``state`` (JSON snapshot incl. a log of motion commands).
+(a pulled cable: every connection closed, new ones refused for ``hold_s``), ``obstruct``
+(an obstacle: every moveL ends ``short_m`` before its target, as reported done; ``clear``
+removes it), ``die`` (exit at once), ``state`` (JSON snapshot incl. a log of motion commands).
 
 Run as ``python rtde_emulator.py --host 127.0.0.X``. It listens on loopback only, and exits by
 itself after ``--lifetime-s`` seconds or when its parent process disappears.
@@ -153,6 +154,7 @@ class Robot:
         self.move_target = list(pose)
         self.move_speed = 0.1
         self.move_async = False
+        self.obstruct_m = 0.0  # moveL ends this far before its target (an obstacle)
         self.async_op_id = self.async_count = 0
         self.program_running = False
         self.executing = False
@@ -347,8 +349,12 @@ class Robot:
                 err = [g - p for g, p in zip(self.move_target, self.pose, strict=True)]
                 dist = math.sqrt(sum(e * e for e in err[:3]) + sum(e * e for e in err[3:]) * 0.01)
                 step = self.move_speed * dt
-                if dist <= step:
-                    self.pose, self.twist, self.mode = list(self.move_target), [0.0] * 6, "idle"
+                blocked = (self.obstruct_m > 0
+                           and math.sqrt(sum(e * e for e in err[:3])) <= self.obstruct_m)
+                if dist <= step or blocked:
+                    if not blocked:
+                        self.pose = list(self.move_target)
+                    self.twist, self.mode = [0.0] * 6, "idle"
                     if self.move_async:
                         self._async_progress(running=False)
                     elif self.executing:
@@ -614,6 +620,7 @@ class Emulator:
             elif op == "clear":
                 with r.lock:
                     r.protective = r.emergency = r.frozen = False
+                    r.obstruct_m = 0.0
                     r.safety_mode_override = None
             elif op == "safety_mode":
                 with r.lock:
@@ -621,6 +628,9 @@ class Emulator:
             elif op == "freeze":
                 with r.lock:
                     r.frozen = True
+            elif op == "obstruct":
+                with r.lock:
+                    r.obstruct_m = float(req["short_m"])
             elif op == "drop":
                 self.pull_cable(float(req.get("hold_s", 2.0)))
             elif op == "set_pose":

@@ -47,6 +47,14 @@ SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY",
                 12: "AUTOMATIC_MODE_SAFEGUARD_STOP", 13: "SYSTEM_THREE_POSITION_ENABLING_STOP"}
 _OK_SAFETY_MODES = (1, 2)
 
+ARRIVAL_TOLERANCE_M = 1e-3
+"""A finished ``move_to`` farther than this from its target raises (it was stopped short)."""
+
+ARRIVAL_WAIT_S = 0.2
+"""How long after the controller reports a ``move_to`` done its streamed pose may take to
+show the arrival (the pose and the move's progress come in separate packets; a loaded
+machine once read a pose 1.2 mm before the target)."""
+
 
 def _probe_port(host: str, port: int, what: str, timeout_s: float) -> socket.socket:
     try:
@@ -333,8 +341,17 @@ class URArm(Arm):
                                         f"{budget:.1f} s")
         finally:
             self._moving = False
-        reached = np.asarray(self._receive.getActualTCPPose())
-        if float(np.linalg.norm(reached[:3] - target[:3])) > 1e-3:
+        # the pose streams apart from the move's progress: the packet last read may predate
+        # the arrival, so the pose gets ARRIVAL_WAIT_S to show it before the move counts short
+        deadline = time.monotonic() + ARRIVAL_WAIT_S
+        while True:
+            reached = np.asarray(self._receive.getActualTCPPose())
+            if (float(np.linalg.norm(reached[:3] - target[:3])) <= ARRIVAL_TOLERANCE_M
+                    or time.monotonic() >= deadline):
+                break
+            time.sleep(self.period_s)
+            self.check()
+        if float(np.linalg.norm(reached[:3] - target[:3])) > ARRIVAL_TOLERANCE_M:
             raise HardwareError(f"UR robot at {self.host}: moveL stopped at "
                                 f"{np.round(reached[:3], 4).tolist()}, short of "
                                 f"{np.round(target[:3], 4).tolist()}")
