@@ -171,9 +171,10 @@ def test_current_limit_is_the_squeeze_force(bus):
         bus.servos[1].block_at_ticks = 1000 + 0.01 / 2.5e-5  # an object 10 mm wide
         g.close(current_ma=250.0)
         assert wait_until(lambda: abs(g.width() - 0.01) < 5e-5, timeout_s=3.0)
-        time.sleep(0.05)
-        assert abs(g.current_ma()) == pytest.approx(round(250 / CURRENT_MA_PER_UNIT)
-                                                    * CURRENT_MA_PER_UNIT, abs=3.0)
+        expected = round(250 / CURRENT_MA_PER_UNIT) * CURRENT_MA_PER_UNIT
+        # the servo reports the limit once it pushes on the object (a poll, not a fixed wait)
+        wait_until(lambda: abs(abs(g.current_ma()) - expected) <= 3.0, timeout_s=2.0)
+        assert abs(g.current_ma()) == pytest.approx(expected, abs=3.0)
     finally:
         g.shutdown()
 
