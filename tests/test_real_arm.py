@@ -19,6 +19,7 @@ from cabletree.errors import HardwareError, SafetyError
 from cabletree.types import Pose
 
 pytest.importorskip("rtde_control")
+from peers.dynamixel_emulator import wait_until
 from peers.rtde_emulator import (
     DASHBOARD_PORT,
     RTDE_PORT,
@@ -95,10 +96,8 @@ def _await_log(emulator, cmd: str, count: int, timeout_s: float = 2.0) -> list[d
     """The emulator's log of ``cmd`` once it holds ``count`` entries (or after ``timeout_s``):
     ur_rtde returns from a speedL before the controller has read it from its registers, and a
     loaded machine delays that read (a log read at once once missed the last command)."""
-    deadline = time.monotonic() + timeout_s
-    while len(entries := log_of(emulator, cmd)) < count and time.monotonic() < deadline:
-        time.sleep(0.005)
-    return entries
+    wait_until(lambda: len(log_of(emulator, cmd)) >= count, timeout_s)
+    return log_of(emulator, cmd)
 
 
 def test_connects_and_reads_the_emulated_pose(arm, emulator):
@@ -224,10 +223,7 @@ class TestMotionOnAHealthyArm:
         assert len(_await_log(emulator, "speedStop", n + 1)) == n + 1  # stop() sent the brake
         # braking from 0.05 m/s at the default deceleration takes ~0.1 s of the emulator's
         # time, which a loaded machine stretches: wait for rest, 2 s at most
-        deadline = time.monotonic() + 2.0
-        while (not np.allclose(emulator.state()["twist"], 0.0)
-               and time.monotonic() < deadline):
-            time.sleep(0.01)
+        wait_until(lambda: np.allclose(emulator.state()["twist"], 0.0), timeout_s=2.0)
         assert np.allclose(emulator.state()["twist"], 0.0)
 
 
@@ -235,9 +231,7 @@ def _await_force(arm, fz_n: float, timeout_s: float = 2.0) -> None:
     """Wait until the arm's streamed force reading shows ``fz_n`` upward (the emulator's
     state reaches the client with the next RTDE packet; a loaded machine delays it: a fixed
     50 ms wait once read the previous force)."""
-    deadline = time.monotonic() + timeout_s
-    while abs(arm.tcp_force()[2] - fz_n) > 1e-6 and time.monotonic() < deadline:
-        time.sleep(0.005)
+    wait_until(lambda: abs(arm.tcp_force()[2] - fz_n) <= 1e-6, timeout_s)
 
 
 def test_watchdog_stops_the_arm_when_commands_stall(arm, emulator):

@@ -344,14 +344,16 @@ class URArm(Arm):
         # the pose streams apart from the move's progress: the packet last read may predate
         # the arrival, so the pose gets ARRIVAL_WAIT_S to show it before the move counts short
         deadline = time.monotonic() + ARRIVAL_WAIT_S
-        while True:
-            reached = np.asarray(self._receive.getActualTCPPose())
-            if (float(np.linalg.norm(reached[:3] - target[:3])) <= ARRIVAL_TOLERANCE_M
-                    or time.monotonic() >= deadline):
-                break
+
+        def short() -> bool:
+            return float(np.linalg.norm(reached[:3] - target[:3])) > ARRIVAL_TOLERANCE_M
+
+        reached = np.asarray(self._receive.getActualTCPPose())
+        while short() and time.monotonic() < deadline:
             time.sleep(self.period_s)
             self.check()
-        if float(np.linalg.norm(reached[:3] - target[:3])) > ARRIVAL_TOLERANCE_M:
+            reached = np.asarray(self._receive.getActualTCPPose())
+        if short():
             raise HardwareError(f"UR robot at {self.host}: moveL stopped at "
                                 f"{np.round(reached[:3], 4).tolist()}, short of "
                                 f"{np.round(target[:3], 4).tolist()}")
