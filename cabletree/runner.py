@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import cv2
 import py_trees
 from py_trees.common import Status
 
@@ -26,7 +27,14 @@ from cabletree.backends.base import Rate
 from cabletree.runlog import RunLog
 from cabletree.skills.context import RobotContext
 
-__all__ = ["RunResult", "run_tree", "truth_metrics"]
+__all__ = ["OPENCV_THREADS", "RunResult", "run_tree", "truth_metrics"]
+
+OPENCV_THREADS = 1
+"""OpenCV worker threads while a tree runs. A tactile frame is small: waking OpenCV's pool
+for it cost more than it saved (a usb_nylon follow, P, seed 0, session 22: 36.4 s of wall and
+36.4 s of CPU with one thread, 39.0 s and 45.1 s with the default two), and under ``bench
+--jobs 2`` on two cores the pool's threads take the other worker's core. Results are the same
+bit for bit."""
 
 
 @dataclass
@@ -210,7 +218,8 @@ def _keep_frames(context: RobotContext, log: Any, kept: dict[str, int]) -> None:
 def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
              max_time_s: float | None = None, log: RunLog | None = None,
              tree_name: str = "",
-             observers: Sequence[Callable[[Any, RobotContext, float], None]] = ()
+             observers: Sequence[Callable[[Any, RobotContext, float], None]] = (),
+             opencv_threads: int | None = OPENCV_THREADS,
              ) -> RunResult:
     """Tick a tree at ``context.config.control_rate_hz`` on the backend clock until it ends.
 
@@ -223,6 +232,8 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
         tree_name: the tree's name for the summary.
         observers: called after every tick as ``observer(tree, context, t)`` (status
             printing, video recording); they only look.
+        opencv_threads: OpenCV's thread count during the run (``cv2.setNumThreads``; the
+            previous count is restored afterwards); None leaves it alone.
 
     Returns:
         The run's result. The backend is in its safe state (arm stopped, grippers holding).
@@ -243,6 +254,12 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     # a sink that keeps only the TCP path (a benchmark's) is spared the full record, whose
     # ground truth (the smooth cable axis at the pad, each tick) was a sixth of a trial
     brief = bool(getattr(log, "brief_records", False))
+    previous_threads = cv2.getNumThreads()
+    if opencv_threads is not None:
+        if opencv_threads < 1:
+            raise ValueError(f"run_tree: opencv_threads must be >= 1 or None, "
+                             f"got {opencv_threads}")
+        cv2.setNumThreads(int(opencv_threads))
     try:
         tree.setup()
         rate = Rate(clock, config.control_rate_hz)
@@ -273,6 +290,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
         problems = _make_safe(tree, context)
         if problems and error is None and status != "interrupted":
             error = "; ".join(problems)
+        cv2.setNumThreads(previous_threads)
     result = _summary(context, status, ticks, clock.now() - t0,
                       time.perf_counter() - wall_start, tree_name)
     result.error, result.exception = error, exception

@@ -274,3 +274,27 @@ def test_run_json_fields_are_all_there(load_tree, kinematic_context):
     assert out["force_limited_commands"] == 0  # nothing touched, nothing limited
     assert out["cable"] == "headphone" and out["controller"] == "lqr"
     assert out["followed_fraction"] is None  # the kinematic backend has no ground truth
+
+
+def test_a_run_uses_one_opencv_thread_and_restores_the_count(load_tree, kinematic_context):
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(3)
+    try:
+        seen: list[int] = []
+        root = load_tree(GRASP_MOVE_OPEN, context=kinematic_context)
+        result = run_tree(root, kinematic_context, max_time_s=0.2,
+                          observers=[lambda tree, ctx, t: seen.append(cv2.getNumThreads())])
+        assert result.ticks > 0 and seen
+        assert set(seen) == {1}
+        assert cv2.getNumThreads() == 3
+        root = load_tree(GRASP_MOVE_OPEN, context=kinematic_context)
+        seen.clear()
+        run_tree(root, kinematic_context, max_time_s=0.2, opencv_threads=None,
+                 observers=[lambda tree, ctx, t: seen.append(cv2.getNumThreads())])
+        assert set(seen) == {3}
+        with pytest.raises(ValueError, match="opencv_threads"):
+            run_tree(root, kinematic_context, opencv_threads=0)
+    finally:
+        cv2.setNumThreads(before)
