@@ -31,10 +31,10 @@ __all__ = ["OPENCV_THREADS", "RunResult", "run_tree", "truth_metrics"]
 
 OPENCV_THREADS = 1
 """OpenCV worker threads while a tree runs. A tactile frame is small: waking OpenCV's pool
-for it cost more than it saved (a usb_nylon follow, P, seed 0, session 22: 36.4 s of wall and
-36.4 s of CPU with one thread, 39.0 s and 45.1 s with the default two), and under ``bench
---jobs 2`` on two cores the pool's threads take the other worker's core. Results are the same
-bit for bit."""
+for it cost more than it saved (a usb_nylon follow, P, seed 0, session 22, the mean of two
+runs: 36.2 s of wall and 36.4 s of CPU time with one thread, 39.0 s and 45.1 s with the
+default two), and under ``bench --jobs 2`` on two cores the pool's threads take the other
+worker's core. Results are the same bit for bit."""
 
 
 @dataclass
