@@ -33,8 +33,8 @@ OPENCV_THREADS = 1
 """OpenCV worker threads while a tree runs. A tactile frame is small: waking OpenCV's pool
 for it cost more than it saved (a usb_nylon follow, P, seed 0, session 22, the mean of two
 runs: 36.2 s of wall and 36.4 s of CPU time with one thread, 39.0 s and 45.1 s with the
-default two), and under ``bench --jobs 2`` on two cores the pool's threads take the other
-worker's core. Results are the same bit for bit."""
+default two); ``bench all --trials 5 --jobs 2`` went from 1212 and 1234 s to 1151 and 1146 s
+on two cores. Results are the same bit for bit."""
 
 
 @dataclass
@@ -241,6 +241,8 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     backend = context.backend
     if backend is None:
         raise ValueError("run_tree needs a context with a backend")
+    if opencv_threads is not None and opencv_threads < 1:
+        raise ValueError(f"run_tree: opencv_threads must be >= 1 or None, got {opencv_threads}")
     config = context.config
     clock = backend.clock
     tree = py_trees.trees.BehaviourTree(root)
@@ -256,10 +258,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     brief = bool(getattr(log, "brief_records", False))
     previous_threads = cv2.getNumThreads()
     if opencv_threads is not None:
-        if opencv_threads < 1:
-            raise ValueError(f"run_tree: opencv_threads must be >= 1 or None, "
-                             f"got {opencv_threads}")
-        cv2.setNumThreads(int(opencv_threads))
+        cv2.setNumThreads(opencv_threads)
     try:
         tree.setup()
         rate = Rate(clock, config.control_rate_hz)
