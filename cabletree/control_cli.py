@@ -258,7 +258,8 @@ def collect(cable: str, settings: CollectSettings, command: str = "",
     time limit, and log the perception estimates, never the truth, as the model's data. The
     simulator's true state at each frame is stored beside them (``truth_state``) for judging
     perception, and for ``fit``'s diagnostic ``r2_truth`` (the same fit on the truth); the
-    fitted model never reads it.
+    fitted model never reads it. OpenCV runs with :data:`cabletree.runner.OPENCV_THREADS`
+    threads meanwhile, as a tree run does (its count is restored afterwards).
 
     Args:
         cable: preset name or cable file.
@@ -277,6 +278,7 @@ def collect(cable: str, settings: CollectSettings, command: str = "",
     from cabletree.cables import load_cable
     from cabletree.control.grip import GripConfig
     from cabletree.control.pose import PController
+    from cabletree.runner import OPENCV_THREADS, opencv_thread_count
 
     if backend_factory is None:
         from cabletree.backends.pybullet.backend import SimBackend
@@ -301,7 +303,8 @@ def collect(cable: str, settings: CollectSettings, command: str = "",
     travels: list[float] = []
     n_valid = 0
     stroke = StrokeSettings(speed_m_s=settings.speed_m_s)
-    with backend_factory(spec, settings.seed * 1000) as backend:
+    with opencv_thread_count(OPENCV_THREADS), backend_factory(spec, settings.seed * 1000) \
+            as backend:
         pipeline = perception_factory(backend)
         grip = GripController(GripConfig())
         fall = FallCheck()

@@ -13,9 +13,10 @@ from ``backend.truth`` when the backend has one -- never by behaviours or skills
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -27,7 +28,7 @@ from cabletree.backends.base import Rate
 from cabletree.runlog import RunLog
 from cabletree.skills.context import RobotContext
 
-__all__ = ["OPENCV_THREADS", "RunResult", "run_tree", "truth_metrics"]
+__all__ = ["OPENCV_THREADS", "RunResult", "opencv_thread_count", "run_tree", "truth_metrics"]
 
 OPENCV_THREADS = 1
 """OpenCV worker threads while a tree runs. A tactile frame is small: waking OpenCV's pool
@@ -35,6 +36,29 @@ for it cost more than it saved (a usb_nylon follow, P, seed 0, session 22, the m
 runs: 36.2 s of wall and 36.4 s of CPU time with one thread, 39.0 s and 45.1 s with the
 default two); ``bench all --trials 5 --jobs 2`` went from 1212 and 1234 s to 1151 and 1146 s
 on two cores. Results are the same bit for bit."""
+
+
+@contextlib.contextmanager
+def opencv_thread_count(threads: int | None) -> Iterator[None]:
+    """OpenCV's worker thread count inside the block (``cv2.setNumThreads``), restored on
+    leaving it, whatever happens inside.
+
+    Args:
+        threads: the count, >= 1; None leaves OpenCV's setting alone.
+
+    Raises:
+        ValueError: a count below 1 (OpenCV would read 0 as "no pool" and a negative count
+            as its default, neither of which the caller meant).
+    """
+    if threads is not None and threads < 1:
+        raise ValueError(f"opencv_threads must be >= 1 or None, got {threads}")
+    previous = cv2.getNumThreads()
+    if threads is not None:
+        cv2.setNumThreads(int(threads))
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(previous)
 
 
 @dataclass
@@ -256,9 +280,8 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     # a sink that keeps only the TCP path (a benchmark's) is spared the full record, whose
     # ground truth (the smooth cable axis at the pad, each tick) was a sixth of a trial
     brief = bool(getattr(log, "brief_records", False))
-    previous_threads = cv2.getNumThreads()
-    if opencv_threads is not None:
-        cv2.setNumThreads(opencv_threads)
+    threads = contextlib.ExitStack()
+    threads.enter_context(opencv_thread_count(opencv_threads))
     try:
         tree.setup()
         rate = Rate(clock, config.control_rate_hz)
@@ -289,7 +312,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
         problems = _make_safe(tree, context)
         if problems and error is None and status != "interrupted":
             error = "; ".join(problems)
-        cv2.setNumThreads(previous_threads)
+        threads.close()
     result = _summary(context, status, ticks, clock.now() - t0,
                       time.perf_counter() - wall_start, tree_name)
     result.error, result.exception = error, exception

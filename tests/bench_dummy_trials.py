@@ -19,3 +19,14 @@ def logging_trial(condition: dict, seed: int) -> dict:
     with open(condition["log"], "a", encoding="utf-8") as f:
         f.write(condition["name"] + "\n")
     return dummy_trial(condition, seed)
+
+
+def environment_trial(condition: dict, seed: int) -> dict:
+    """``dummy_trial`` plus ``start_env``: the variables named by the condition's ``names``
+    as this process's environment held them when it started (Linux: /proc/self/environ),
+    which is what a library read on import sees."""
+    with open("/proc/self/environ", "rb") as f:
+        pairs = [item.split(b"=", 1) for item in f.read().split(b"\0") if b"=" in item]
+    start = {k.decode(): v.decode() for k, v in pairs}
+    return {**dummy_trial(condition, seed),
+            "start_env": {name: start.get(name) for name in condition["names"]}}

@@ -43,6 +43,31 @@ def test_results_do_not_depend_on_jobs(tmp_path, monkeypatch):
         serial[0]["seed"]
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/environ"), reason="needs Linux /proc")
+def test_local_workers_start_with_one_blas_thread_unless_the_user_chose(tmp_path, monkeypatch):
+    # NumPy's BLAS reads its thread count on import, before any trial runs: the variable
+    # must be in the worker's environment from its start, not set by the trial
+    monkeypatch.syspath_prepend(HERE)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    ts = [Trial("env", {"controller": "lqr", "cable": "usb_nylon", "speed_m_s": 0.025,
+                        "names": ["OMP_NUM_THREADS"]}, i) for i in range(2)]
+    out = run_trials(ts, "bench_dummy_trials:environment_trial", tmp_path / "a", jobs=2,
+                     progress=False)
+    assert [r["start_env"]["OMP_NUM_THREADS"] for r in out] == ["1", "1"]
+    assert "OMP_NUM_THREADS" not in os.environ  # the bench's own process is left as it was
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    out = run_trials(ts, "bench_dummy_trials:environment_trial", tmp_path / "b", jobs=2,
+                     progress=False)
+    assert [r["start_env"]["OMP_NUM_THREADS"] for r in out] == ["3", "3"]
+    assert os.environ["OMP_NUM_THREADS"] == "3"
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    pytest.importorskip("distributed")
+    out = run_trials(ts, "bench_dummy_trials:environment_trial", tmp_path / "c", jobs=2,
+                     executor="dask", progress=False)
+    assert [r["start_env"]["OMP_NUM_THREADS"] for r in out] == ["1", "1"]
+    assert "OMP_NUM_THREADS" not in os.environ
+
+
 def test_rerun_skips_finished_trials_and_a_crash_is_a_result(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(HERE)
     ts = trials()[:2]

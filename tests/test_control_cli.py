@@ -154,3 +154,28 @@ def test_fit_reports_the_same_fit_on_the_true_state_but_models_the_estimates(tmp
     without = json.loads(capsys.readouterr().out)
     assert "r2_truth" not in without
     assert without["K"] == with_truth["K"]  # the truth never reaches the model
+
+
+def test_collect_runs_with_the_runners_opencv_thread_count_and_restores_it():
+    import cv2
+
+    from cabletree.control_cli import CollectSettings, collect
+    from cabletree.runner import OPENCV_THREADS
+
+    seen: set[int] = set()
+
+    class Counting(_Perception):
+        def estimate(self, frame):
+            seen.add(cv2.getNumThreads())
+            return super().estimate(frame)
+
+    before = max(OPENCV_THREADS + 1, cv2.getNumThreads())
+    cv2.setNumThreads(before)
+    try:
+        data = collect("usb_nylon", CollectSettings(samples=50, seed=1),
+                       backend_factory=_fake_backend, perception_factory=Counting)
+        assert int(np.sum(data["valid"])) == 50
+        assert seen == {OPENCV_THREADS}
+        assert cv2.getNumThreads() == before
+    finally:
+        cv2.setNumThreads(before)

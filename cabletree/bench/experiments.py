@@ -11,6 +11,7 @@ and called as ``function(condition: dict, seed: int) -> dict``.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import json
@@ -18,7 +19,7 @@ import math
 import os
 import re
 import sys
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -115,11 +116,15 @@ def _resolve(fn_path: str) -> Callable[[dict[str, Any], int], dict[str, Any]]:
     return getattr(importlib.import_module(module), name)
 
 
+WORKER_ENV = {"OMP_NUM_THREADS": "1"}
+"""Environment the local worker processes start with, unless the user set it: one BLAS thread
+a worker, as each trial runs one single-threaded simulation and ``--jobs`` already fills the
+cores. It must be in place when a worker starts: NumPy's BLAS reads it once, on import,
+which happens before any trial runs."""
+
+
 def _call(fn_path: str, condition: dict[str, Any], seed: int) -> dict[str, Any]:
     """Run one trial (top level so that processes and dask workers can import it)."""
-    import os
-
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         result = dict(_resolve(fn_path)(dict(condition), seed))
     except Exception as exc:  # a trial that crashes is a result, not the end of the bench
@@ -219,7 +224,8 @@ def _run_local(todo, trial_fn, jobs, finish, bar) -> None:
     import multiprocessing as mp
 
     # spawn: a fresh interpreter per worker, so no physics client or thread state is inherited
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+    with _environment(WORKER_ENV), ProcessPoolExecutor(
+            max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
         pending: dict[Future, Trial] = {}
         queue = list(todo)
         try:
@@ -238,6 +244,20 @@ def _run_local(todo, trial_fn, jobs, finish, bar) -> None:
             raise
 
 
+@contextlib.contextmanager
+def _environment(values: Mapping[str, str]) -> Iterator[None]:
+    """Set the variables of ``values`` that are unset (processes started inside inherit
+    them), and restore the environment afterwards."""
+    added = [k for k in values if k not in os.environ]
+    for k in added:
+        os.environ[k] = values[k]
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 def _run_dask(todo, trial_fn, jobs, scheduler, finish, bar) -> None:
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -249,8 +269,10 @@ def _run_dask(todo, trial_fn, jobs, scheduler, finish, bar) -> None:
         if scheduler:
             client = Client(scheduler, timeout=20)
         else:
-            cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1,
-                                   processes=True, host="127.0.0.1", dashboard_address=None)
+            with _environment(WORKER_ENV):  # the workers start inside
+                cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1,
+                                       processes=True, host="127.0.0.1",
+                                       dashboard_address=None)
             client = Client(cluster)
     except OSError as exc:
         raise BackendError(f"cannot reach the dask scheduler {scheduler}: {exc}") from None
