@@ -103,6 +103,37 @@ def test_motion_times_out_and_stops_the_arm(kinematic_context):
     assert 0.004 < backend.arm.tcp_pose().x - 0.04 < 0.006  # 0.5 s at 1 cm/s
 
 
+def test_move_by_moves_from_where_the_tcp_stands_and_fails_when_held(load_tree,
+                                                                      kinematic_context):
+    backend = kinematic_context.backend
+    start = backend.arm.tcp_pose()
+    root = load_tree("""
+        cabletree: 1
+        trees:
+          t:
+            behaviour: MoveBy
+            params: {offset_m: [0.0, 0.002, -0.0015], speed_m_s: 0.002, timeout_s: 5.0}
+    """, context=kinematic_context)
+    assert run_tree(root, kinematic_context, max_time_s=10.0).status == "success"
+    end = backend.arm.tcp_pose()
+    np.testing.assert_allclose(end.position - start.position, [0.0, 0.002, -0.0015],
+                               atol=1.5e-4)
+    np.testing.assert_allclose([end.rx, end.ry, end.rz], [start.rx, start.ry, start.rz],
+                               atol=1e-9)
+    # 1 mm/s for 0.5 s cannot cover 5 mm: the move gives up, names why, the arm stands still
+    root = load_tree("""
+        cabletree: 1
+        trees:
+          t:
+            behaviour: MoveBy
+            params: {offset_m: [0.0, 0.0, -0.005], speed_m_s: 0.001, timeout_s: 0.5}
+    """, context=kinematic_context)
+    result = run_tree(root, kinematic_context, max_time_s=10.0)
+    assert result.status == "failure"
+    assert "timed out" in result.messages["motion"]
+    assert not np.any(backend.arm.tcp_velocity())
+
+
 # ----------------------------------------------------------------------------- stand-in skills
 # Minimal skills over the backend contract, so the shipped follow tree's logic can be run
 # before the real tactile skills exist. They are test doubles, not models of the paper.

@@ -38,6 +38,7 @@ __all__ = [
     "FollowCable",
     "GraspCable",
     "InsertPlug",
+    "MoveBy",
     "MoveToJack",
     "OpenGripper",
     "PlugFelt",
@@ -201,6 +202,28 @@ class MoveToJack(SkillAction):
         landmark = p.pop("landmark")
         skill.start_move_to_landmark(landmark, **p)
         self._set_output("jack_pose", skill.landmark(landmark))
+
+
+@register(params=[
+    Param("offset_m", float, doc="(dx, dy, dz) from where the TCP stands, world frame",
+          minimum=-0.5, maximum=0.5, length=3),
+    Param("speed_m_s", float, 0.01, "cruise speed", minimum=1e-4, maximum=0.25),
+    Param("tolerance_m", float, 1e-4, "position error that counts as arrived", minimum=1e-5),
+    Param("timeout_s", float, 10.0, "give up after this long", minimum=0.0),
+], skills=["motion"])
+class MoveBy(SkillAction):
+    """Move the TCP by an offset from where it stands (orientation kept); SUCCESS on arrival,
+    FAILURE if it has not arrived within the time limit (something held it)."""
+
+    INPUT_PORTS: ClassVar[Ports] = {}
+    OUTPUT_PORTS: ClassVar[Ports] = {}
+
+    SKILL = "motion"
+
+    def begin(self, skill: Any) -> None:
+        """Start the move from the present TCP pose."""
+        p = dict(self.params)
+        skill.start_move_by(p.pop("offset_m"), **p)
 
 
 @register(params=[

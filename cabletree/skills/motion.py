@@ -73,6 +73,19 @@ class MotionSkill:
         self.start_move(Pose(mark.x + dx, mark.y + dy, mark.z + dz, mark.rx, mark.ry, mark.rz),
                         **kwargs)
 
+    def start_move_by(self, offset_m: Sequence[float], **kwargs: float | bool) -> None:
+        """Begin a move by ``(dx, dy, dz)`` in the world frame from where the TCP stands now,
+        keeping its orientation.
+
+        Args:
+            offset_m: the displacement, metres.
+            **kwargs: as :meth:`start_move`.
+        """
+        dx, dy, dz = (float(v) for v in offset_m)
+        tcp = self.arm.tcp_pose()
+        self.start_move(Pose(tcp.x + dx, tcp.y + dy, tcp.z + dz, tcp.rx, tcp.ry, tcp.rz),
+                        **kwargs)
+
     def start_move(self, target: Pose, speed_m_s: float = 0.05, tolerance_m: float = 5e-4,
                    timeout_s: float = 30.0, keep_orientation: bool = True) -> None:
         """Begin a move to ``target``.
