@@ -11,6 +11,7 @@ import pytest
 from cabletree.bench.experiments import (
     Trial,
     aggregate,
+    condition_label,
     plot_metrics,
     plot_trajectories,
     run_trials,
@@ -177,3 +178,17 @@ def test_a_trial_shared_by_two_suites_runs_once_and_is_shown_in_both(tmp_path, m
     assert [r["seed_suite"] for r in out] == ["a", "a", "b"]
     assert out[0]["followed_fraction"] == out[1]["followed_fraction"]
     assert len(list((tmp_path / "out" / "trials").glob("*.json"))) == 2
+
+
+def test_the_faults_suite_names_each_fault_in_its_plots():
+    from cabletree.bench.paper import SUITES
+
+    faults = SUITES["faults"]
+    rows = [{"controller": "lqr", "cable": "usb_nylon", "speed_m_s": 0.025, "fault": f}
+            for f in ("none", "10% drops", "gripper lag 30 ms")]
+    labels = [condition_label(r, faults.by, "\n") for r in rows]
+    assert len(set(labels)) == 3 and labels[2].endswith("gripper lag 30 ms"), labels
+    # the default keys name only controller, cable and speed: all three would look alike
+    assert len({condition_label(r) for r in rows}) == 1
+    assert condition_label({"controller": "p", "speed_m_s": None}) == "p"
+

@@ -34,6 +34,7 @@ __all__ = [
     "WORKSPACE_M",
     "Trial",
     "aggregate",
+    "condition_label",
     "plot_metrics",
     "plot_trajectories",
     "run_trials",
@@ -467,9 +468,34 @@ def _versions() -> str:
     return ", ".join(parts)
 
 
+def condition_label(row: Mapping[str, Any], keys: Sequence[str] = CONDITION_KEYS,
+                    sep: str = "-") -> str:
+    """A condition's name in a plot: the values of ``keys`` that ``row`` has, joined.
+
+    Args:
+        row: an aggregate row or a trial record.
+        keys: the condition fields to show, in order.
+        sep: what goes between them.
+
+    Returns:
+        e.g. ``"lqr-usb_nylon-0.025-noise sigma 10"``.
+    """
+    return sep.join(str(row.get(k)) for k in keys if row.get(k) is not None)
+
+
 def plot_metrics(out_dir: str | Path, aggregates: Sequence[Mapping[str, Any]],
-                 title: str, filename: str = "metrics.png") -> Path:
+                 title: str, filename: str = "metrics.png",
+                 keys: Sequence[str] = CONDITION_KEYS) -> Path:
     """The paper's three normalised metrics as grouped bars, one group per condition.
+
+    Args:
+        out_dir: where the PNG goes.
+        aggregates: one row per condition (:func:`aggregate`).
+        title: the plot's title.
+        filename: the PNG's name.
+        keys: the condition fields that label a group (those a row lacks are left out);
+            give the suite's grouping keys, or groups that differ in another field (the
+            fault, the jack's clearance) look alike.
 
     Returns:
         The PNG's path.
@@ -482,8 +508,7 @@ def plot_metrics(out_dir: str | Path, aggregates: Sequence[Mapping[str, Any]],
     metrics = [("followed_fraction", "followed fraction"),
                ("distance_per_regrasp_norm", "distance / regrasp (norm.)"),
                ("velocity_norm", "velocity (norm.)")]
-    labels = ["\n".join(str(r.get(k)) for k in CONDITION_KEYS if r.get(k) is not None)
-              for r in aggregates]
+    labels = [condition_label(r, keys, "\n") for r in aggregates]
     x = np.arange(len(aggregates))
     width = 0.26
     fig, ax = plt.subplots(figsize=(max(5.0, 1.4 * len(aggregates) + 2), 3.6), dpi=110)
@@ -504,10 +529,12 @@ def plot_metrics(out_dir: str | Path, aggregates: Sequence[Mapping[str, Any]],
 
 
 def plot_trajectories(out_dir: str | Path, records: Sequence[Mapping[str, Any]],
-                      title: str, filename: str = "trajectories.png") -> Path | None:
+                      title: str, filename: str = "trajectories.png",
+                      keys: Sequence[str] = CONDITION_KEYS) -> Path | None:
     """Top views (x-y) of the moving gripper's path, one colour per condition.
 
     Uses each record's ``trajectory`` field (``[[t, x, y], ...]``); None if no record has one.
+    ``keys`` are the condition fields that name a colour (as :func:`plot_metrics`).
     """
     paths = [r for r in records if r.get("trajectory")]
     if not paths:
@@ -521,7 +548,7 @@ def plot_trajectories(out_dir: str | Path, records: Sequence[Mapping[str, Any]],
     colours: dict[str, Any] = {}
     cmap = plt.get_cmap("tab10")
     for r in paths:
-        label = "-".join(str(r.get(k)) for k in CONDITION_KEYS if r.get(k) is not None)
+        label = condition_label(r, keys)
         colour = colours.setdefault(label, cmap(len(colours) % 10))
         tr = np.asarray(r["trajectory"], float)
         ax.plot(tr[:, 1], tr[:, 2] * 1e3, color=colour, lw=0.8, alpha=0.8)

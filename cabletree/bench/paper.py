@@ -206,8 +206,10 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
         for row in agg:
             row["suite"] = suite.name
         aggregates += agg
-        images.append(plot_metrics(out, agg, suite.title, f"{suite.name}_metrics.png").name)
-        traj = plot_trajectories(out, recs, suite.title, f"{suite.name}_trajectories.png")
+        images.append(plot_metrics(out, agg, suite.title, f"{suite.name}_metrics.png",
+                                   keys=suite.by).name)
+        traj = plot_trajectories(out, recs, suite.title, f"{suite.name}_trajectories.png",
+                                 keys=suite.by)
         if traj is not None:
             images.append(traj.name)
     title = suites[0].title if len(suites) == 1 else "cabletree: the paper's experiments"
