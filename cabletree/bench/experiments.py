@@ -517,10 +517,10 @@ def plot_metrics(out_dir: str | Path, aggregates: Sequence[Mapping[str, Any]],
         stds = [r.get(f"{m}_std", 0.0) for r in aggregates]
         ax.bar(x + (i - 1) * width, means, width, yerr=stds, capsize=3, label=name)
     ax.set_xticks(x, labels, fontsize=8)
-    ax.set_ylim(0, 1.15)
+    ax.set_ylim(0, 1.32)  # headroom for the legend: in a corner it hid the last group
     ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
     ax.set_title(title)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper center", ncol=len(metrics), frameon=False)
     fig.tight_layout()
     path = Path(out_dir) / filename
     fig.savefig(path)
