@@ -303,8 +303,8 @@ def collect(cable: str, settings: CollectSettings, command: str = "",
     travels: list[float] = []
     n_valid = 0
     stroke = StrokeSettings(speed_m_s=settings.speed_m_s)
-    with opencv_thread_count(OPENCV_THREADS), backend_factory(spec, settings.seed * 1000) \
-            as backend:
+    with (opencv_thread_count(OPENCV_THREADS),
+          backend_factory(spec, settings.seed * 1000) as backend):
         pipeline = perception_factory(backend)
         grip = GripController(GripConfig())
         fall = FallCheck()
