@@ -214,6 +214,11 @@ def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
         st = truth.cable_state()
         record["truth"] = {"y": st.y, "theta": st.theta, "alpha": st.alpha,
                            "followed_m": truth.followed_length_m(), "held": truth.held()}
+        plug = _read(truth, "plug_state")
+        if plug is not None:
+            record["truth"]["plug"] = {"depth_m": plug.depth_m,
+                                       "radial_offset_m": plug.radial_offset_m,
+                                       "tilt_rad": plug.tilt_rad}
     return record
 
 

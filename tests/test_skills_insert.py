@@ -7,6 +7,7 @@ seat, the housing meeting the jack's top, a jam on the jack's face.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import pytest
@@ -21,27 +22,33 @@ from cabletree.types import CableEstimate, Pose
 class ScriptedReader:
     """Stands in for the moving sensor's reader: D as a function of the descent."""
 
-    def __init__(self, backend: KinematicBackend, load: Callable[[float], float]):
+    def __init__(self, backend: KinematicBackend, load: Callable[[float], float],
+                 grip: Callable[[float], tuple[float, float]] | None = None):
         self.backend = backend
         self.z0 = backend.arm.tcp_pose().z
         self.load = load
+        self.grip = grip or (lambda d: (0.0, 0.0))
         self.latest = CableEstimate()
 
     def poll(self) -> CableEstimate:
-        d = self.load(self.z0 - self.backend.arm.tcp_pose().z)
-        self.latest = CableEstimate(y=0.0, theta=0.0, quality=1.0, friction_d=d, valid=True,
+        descended = self.z0 - self.backend.arm.tcp_pose().z
+        d = self.load(descended)
+        y, theta = self.grip(descended)
+        self.latest = CableEstimate(y=y, theta=theta, quality=1.0, friction_d=d, valid=True,
                                     width=0.004, contact_area=2e-5)
         return self.latest
 
 
-def push(load: Callable[[float], float], depth_m: float = 0.015) -> tuple[SkillStatus, str,
-                                                                         float]:
-    """Run one push with the scripted load; (status, message, descended at the end)."""
+def push(load: Callable[[float], float], depth_m: float = 0.015,
+         grip: Callable[[float], tuple[float, float]] | None = None
+         ) -> tuple[SkillStatus, str, float]:
+    """Run one push with the scripted load (and the plug's scripted (y, theta) in the grip);
+    (status, message, descended at the end)."""
     spec = load_cable("headphone")
     with KinematicBackend(spec) as backend:
         ctx = RobotContext(backend, RunConfig(cable=spec, seed=0))
         # the context's skill cache: the insert skill then takes this as its sensor reader
-        ctx._skills["tactile.moving"] = ScriptedReader(backend, load)
+        ctx._skills["tactile.moving"] = ScriptedReader(backend, load, grip)
         skill = InsertSkill(ctx)
         skill.start(Pose(0.5, 0.0, 0.1), depth_m=depth_m, speed_m_s=0.005, search=False,
                     centring=False)
@@ -168,4 +175,45 @@ def test_pushing_again_is_not_stopped_by_the_bore_friction_turning_round():
     status, message, descended = push(_SeatWithBoreFriction(), DEPTH)
     assert status == SkillStatus.SUCCESS, message
     assert message.startswith("seated"), message
+    assert descended >= PLANNED + 0.0009, descended
+
+
+class _SeatedPinHeldByTheBore:
+    """The housing's stop 1 mm past the plan; lifted from there, the pin stays in the bore
+    and the plug turns in the grip, 3 deg and 1.2 mm across the pad per mm the TCP rises
+    (traced in the sim, seeds 627225148 and 1160017235)."""
+
+    def __init__(self) -> None:
+        self.seat = PLANNED + 0.001
+        self.deepest = 0.0
+
+    def load(self, d: float) -> float:
+        self.deepest = max(self.deepest, d)
+        return 2e-4 + 0.5 * max(0.0, d - self.seat)
+
+    def grip(self, d: float) -> tuple[float, float]:
+        rise = max(0.0, self.deepest - d) if self.deepest > self.seat else 0.0
+        return -4e-4 + 1.2 * rise, math.radians(-2.0) - math.radians(3.0) * rise * 1e3
+
+
+def test_a_plug_that_stays_in_the_bore_while_lifting_is_seated():
+    """Lifting to push again, the plug turning in the grip means the bore holds the pin: the
+    first stop was the seat; the lift ends there, before the plug is turned out of the grip."""
+    pin = _SeatedPinHeldByTheBore()
+    status, message, descended = push(pin.load, DEPTH, pin.grip)
+    assert status == SkillStatus.SUCCESS, message
+    assert "stayed in the bore" in message, message
+    assert pin.deepest >= PLANNED + 0.0009, pin.deepest
+    # 1 deg of turn at 3 deg per mm: a third of a millimetre, and a frame or two of lag
+    assert pin.deepest - descended < 0.5 * InsertSkill.RESEAT_LIFT_M, pin.deepest - descended
+
+
+def test_a_jammed_pin_that_lifts_with_the_plug_is_pushed_again():
+    """The same lift with the plug steady in the grip (a jam lifted off) ends in a second push,
+    as before: the grip watch does not take every reseat for a seat."""
+    load = _JamThatClearsWhenLifted(short_m=0.0012)
+    status, message, descended = push(load, DEPTH, lambda d: (-4e-4, math.radians(-2.0)))
+    assert status == SkillStatus.SUCCESS, message
+    assert "stayed in the bore" not in message, message
+    assert load.cleared
     assert descended >= PLANNED + 0.0009, descended

@@ -18,7 +18,7 @@ from cabletree.skills import context as skill_context
 from cabletree.skills.context import RobotContext, SkillStatus
 from cabletree.skills.gripper import GripperSkill
 from cabletree.skills.motion import MotionSkill
-from cabletree.testing import KinematicBackend
+from cabletree.testing import KinematicBackend, run_skill
 from cabletree.types import Pose
 
 
@@ -88,6 +88,33 @@ def test_grasp_on_nothing_fails_and_grasp_on_the_cable_settles(cabletree_cable):
     assert "nothing in the grip" in messages["fixed"]
     assert backend.moving_gripper.width() == pytest.approx(cabletree_cable.diameter_m)
     assert backend.moving_gripper.last_current_ma == 200.0
+
+
+def test_an_eased_grasp_ramps_the_current_down_geometrically(cabletree_cable):
+    """With ``ramp_s`` the squeeze goes from the last current to the new one over that time,
+    the same fraction each cycle, and the grasp settles only after it; without, at once."""
+    backend = KinematicBackend(cabletree_cable, holding=("moving",))
+    skill = GripperSkill(RobotContext(backend), "moving")
+    gripper = backend.moving_gripper
+    skill.start_grasp(current_ma=800.0)
+    assert run_skill(backend, skill, 2.0) == SkillStatus.SUCCESS, skill.message
+    t0 = backend.clock.now()
+    skill.start_grasp(current_ma=150.0, ramp_s=1.0)
+    seen: list[tuple[float, float]] = []
+    status = run_skill(backend, skill, 3.0,
+                       on_step=lambda: seen.append((backend.clock.now() - t0,
+                                                    gripper.last_current_ma)))
+    assert status == SkillStatus.SUCCESS, skill.message
+    times, currents = np.array(seen).T
+    assert np.all(np.diff(currents) <= 1e-9) and currents[-1] == pytest.approx(150.0)
+    assert times[-1] >= 1.0  # settled only after the ramp
+    half = currents[np.searchsorted(times, 0.5)]
+    # geometric: halfway in time is the geometric mean (346 mA), not the arithmetic (475 mA)
+    assert half == pytest.approx(np.sqrt(800.0 * 150.0), rel=0.05)
+    skill.start_grasp(current_ma=300.0)
+    assert gripper.last_current_ma == 300.0
+    with pytest.raises(ValueError, match="ramp_s"):
+        skill.start_grasp(current_ma=300.0, ramp_s=float("nan"))
 
 
 def test_motion_times_out_and_stops_the_arm(kinematic_context):

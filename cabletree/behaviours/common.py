@@ -134,6 +134,8 @@ class SkillCondition(RobotBehaviour):
     Param("timeout_s", float, 3.0, "give up after this long", minimum=0.0),
     Param("min_object_width_m", float, 0.0005, "settling narrower than this = nothing held",
           minimum=0.0),
+    Param("ramp_s", float, 0.0, "change the current from the last one over this long",
+          minimum=0.0, maximum=10.0),
 ], skills=["gripper.moving", "gripper.fixed"])
 class GraspCable(SkillAction):
     """Close a gripper on the cable with a current limit; SUCCESS once settled on something."""

@@ -49,6 +49,7 @@ class GripperSkill:
         self._open_start_m = 0.0
         self._min_release_m = 0.0
         self._still_m = 0.0
+        self._ramp: tuple[float, float, float] | None = None
         self._start_s = 0.0
         self._last_width_m = math.nan
         self._still_since_s = 0.0
@@ -56,8 +57,15 @@ class GripperSkill:
 
     def start_grasp(self, current_ma: float, width_m: float = 0.0, settle_s: float = 0.1,
                     timeout_s: float = 2.0, min_object_width_m: float = 0.0005,
-                    still_tolerance_m: float = 5e-5) -> None:
+                    still_tolerance_m: float = 5e-5, ramp_s: float = 0.0) -> None:
         """Begin closing onto an object.
+
+        With ``ramp_s`` the current goes from the one last commanded to ``current_ma``
+        geometrically (the same fraction each cycle) over that time, and the settle check
+        starts after it: a squeeze eased at once lets go of whatever load the fingers held
+        back at once (traced on ``bench insertion``: a plug pressed 0.6-0.8 mm into the jack's
+        top, eased from 800 to 150 mA in one command, sprang 2 mm up in the grip and out of the
+        seat; eased over a second, it rose to the top and stayed).
 
         Args:
             current_ma: motor current limit (bounds the squeeze force).
@@ -66,9 +74,16 @@ class GripperSkill:
             timeout_s: give up (FAILURE) after this long.
             min_object_width_m: a settled width below this means nothing is held.
             still_tolerance_m: width change per step that still counts as "still".
+            ramp_s: change the current over this long (0: at once).
         """
-        self.gripper.command_width(width_m, current_ma)
-        self._begin("grasp", width_m, settle_s, timeout_s, still_tolerance_m)
+        if not (math.isfinite(ramp_s) and ramp_s >= 0.0):
+            raise ValueError(f"ramp_s must be finite and >= 0, got {ramp_s}")
+        start = self.gripper.last_current_ma
+        self._ramp = None
+        if ramp_s > 0.0 and start is not None and start > 0.0 and current_ma > 0.0:
+            self._ramp = (start, current_ma, ramp_s)
+        self.gripper.command_width(width_m, start if self._ramp else current_ma)
+        self._begin("grasp", width_m, settle_s, timeout_s + ramp_s, still_tolerance_m)
         self._min_object_m = min_object_width_m
 
     def start_open(self, width_m: float | None = None, settle_s: float = 0.05,
@@ -87,6 +102,7 @@ class GripperSkill:
         """
         start = self.gripper.width()
         sent = self.gripper.open(width_m)
+        self._ramp = None
         self._begin("open", sent, settle_s, timeout_s, tolerance_m)
         self._open_start_m = start
         self._min_release_m = min_release_m
@@ -111,6 +127,15 @@ class GripperSkill:
             return SkillStatus.FAILURE
         now = self.clock.now()
         width = self.gripper.width()
+        if self._ramp is not None:
+            start, end, duration = self._ramp
+            f = min(1.0, (now - self._start_s) / duration)
+            self.gripper.command_width(self._target_m, start * (end / start) ** f)
+            if f >= 1.0:
+                self._ramp = None
+            self._still_since_s = now
+            self._last_width_m = width
+            return SkillStatus.RUNNING
         if self._mode == "grasp":
             moved = abs(width - self._last_width_m) > self._tolerance_m
         else:

@@ -427,7 +427,10 @@ class InsertSkill:
     housing on the jack's top: the load on the gel changes, or the arm stalls) rather than by
     distance. A stop felt near the full depth is tried again (:data:`RESEAT_LIFT_M`): a pin
     tilted in the bore can jam short of the seat, with the load building as on the housing's
-    stop (traced: 1.1 deg, 1.2 mm short); the seat is where two pushes stop alike.
+    stop (traced: 1.1 deg, 1.2 mm short); the seat is where two pushes stop alike. While it
+    lifts, the gel watches the plug in the grip: a plug that stays behind, shifting or turning
+    between the fingers (:data:`SLIP_Y_M`, :data:`SLIP_RAD`), has its pin held by the bore,
+    so the stop was the seat, and the lift ends there.
 
     Args:
         context: the robot.
@@ -472,6 +475,15 @@ class InsertSkill:
     tilt short of the seat may go on once lifted off the jam)."""
     MAX_RESEATS = 2
     """Pushes again at most (then the last stop counts as the seat)."""
+    SLIP_Y_M = 3e-4
+    """Lifting to push again, the plug shifting this far across the pad from where it lay at
+    the stop means the bore holds the pin and the fingers slide on the housing: the stop
+    was the seat. Traced on ``bench insertion`` (seeds 627225148 and 1160017235): pins seated
+    15.0 and 15.5 mm deep stayed in the bore through the whole 1 mm lift while the plug
+    turned in the grip by 2.6 and 9 deg (1.2 and 3.7 mm across the pad); pushed again, or
+    eased, the turned plug sprang out of the fingers and off the jack."""
+    SLIP_RAD = math.radians(1.0)
+    """The same for the plug's angle in the grip."""
 
     def __init__(self, context: RobotContext):
         backend = context.backend
@@ -496,6 +508,8 @@ class InsertSkill:
         self._confirm_from: float | None = None
         self._confirm_d = 0.0
         self._thetas: list[float] = []
+        self._grip: list[tuple[float, float]] = []
+        self._grip_at_stop: tuple[float, float] | None = None
         self._progress: list[tuple[float, float]] = []
         self._push_start_s = 0.0
         self._phase = "push"
@@ -506,6 +520,7 @@ class InsertSkill:
         self._free_pose: tuple[float, float] | None = None
         self._reseats = 0
         self._seat_descended: float | None = None
+        self._seat_why = ""
         self._resume_at: float | None = None
         self.centring = True
         self.motion = context.skill("motion")
@@ -544,6 +559,8 @@ class InsertSkill:
         self._start_s = self.backend.clock.now()
         self._timeout_s = timeout_s
         self._thetas = []
+        self._grip = []
+        self._grip_at_stop = None
         self._d_limit = max_force_n * 1e-4
         self._d_seat = min(self.SEAT_FORCE_N, max_force_n) * 1e-4
         self._offsets = search_pattern(self.SEARCH_STEP_M, self.SEARCH_RINGS) if search else []
@@ -581,6 +598,9 @@ class InsertSkill:
                 # lift off and push again: the seat stops the pin where it stopped before
                 self._reseats += 1
                 self._seat_descended = descended
+                self._seat_why = why
+                self._grip_at_stop = (tuple(float(v) for v in np.median(self._grip, axis=0))
+                                      if self._grip else None)
                 self._lift_to_z = self.backend.arm.tcp_pose().z + self.RESEAT_LIFT_M
                 self._phase = "reseat"
                 self._active = True
@@ -614,6 +634,15 @@ class InsertSkill:
         search pattern."""
         arm = self.backend.arm
         if self._phase == "reseat":
+            slip = self._grip_slip()
+            if slip is not None:
+                # the bore holds the pin while the fingers slide up the housing: seated
+                self.stop()
+                assert self._seat_descended is not None
+                self.message = (f"seated: pushed {self._seat_descended * 1e3:.1f} mm down, "
+                                f"the housing stopped it ({self._seat_why}); lifted to push "
+                                f"again, the plug stayed in the bore ({slip})")
+                return SkillStatus.SUCCESS
             if arm.tcp_pose().z >= self._lift_to_z - 2e-5:
                 arm.stop()
                 self._begin_push(keep_free_pose=True)
@@ -673,6 +702,7 @@ class InsertSkill:
         est = self.reader.poll()
         if est is not None and est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M:
             self._thetas.append(est.theta)
+            self._grip = [*self._grip, (est.y, est.theta)][-5:]
             if len(self._thetas) > 6 and near_seat:
                 turned = abs(est.theta - float(np.median(self._thetas[:-1])))
                 if turned > self.TURN_STOP_RAD:
@@ -715,6 +745,21 @@ class InsertSkill:
         vx, vy = self._centring(self.reader.latest, descended)
         self.backend.arm.set_tcp_velocity([vx, vy, -speed, 0.0, 0.0, 0.0], 2 * self.period_s)
         return SkillStatus.RUNNING
+
+    def _grip_slip(self) -> str | None:
+        """While lifting to push again: how the plug moved in the grip since the stop, if by
+        more than :data:`SLIP_Y_M` or :data:`SLIP_RAD`; else None."""
+        est = self.reader.poll()
+        if self._grip_at_stop is None or est is None or not est.valid \
+                or abs(est.y) > AlignSkill.MAX_ABS_Y_M:
+            return None
+        y0, theta0 = self._grip_at_stop
+        dy, dtheta = est.y - y0, est.theta - theta0
+        if abs(dy) <= self.SLIP_Y_M and abs(dtheta) <= self.SLIP_RAD:
+            return None
+        rise = 0.0 if self._seat_descended is None else self._seat_descended - self._descended()
+        return (f"the plug moved {dy * 1e3:+.2f} mm, {math.degrees(dtheta):+.1f} deg in the grip "
+                f"as the TCP rose {rise * 1e3:.2f} mm")
 
     def _feel_seat(self, d: float, descended: float) -> SkillStatus | None:
         """The seat zone's test on one reading of the load ``d`` (:data:`CONFIRM_M`): the
