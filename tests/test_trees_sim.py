@@ -114,3 +114,42 @@ def test_sim_runs_are_bit_identical_for_a_seed(load_tree, cabletree_cable, tmp_p
     a, b = (np.array([r["tcp"] + [r["moving_width_m"]] for r in lg.ticks]) for lg in logs)
     assert a.shape == b.shape and a.shape[0] > 100
     assert np.array_equal(a, b)
+
+
+def test_a_sim_tick_log_carries_the_plugs_true_pose_for_a_cable_with_a_plug(load_tree,
+                                                                          cabletree_cable,
+                                                                          tmp_path):
+    """Each tick's truth record holds the plug's depth in the jack, its offset from the bore's
+    axis and its tilt when the cable has a plug, and no plug record when it has none."""
+    from cabletree.backends.factory import open_backend
+    from cabletree.cables import load_cable
+    from cabletree.errors import BackendError
+
+    tree = """
+    cabletree: 1
+    trees:
+      t: {behaviour: Wait, params: {duration_s: 0.1}}
+    """
+    for spec in (load_cable("headphone"), cabletree_cable):
+        try:
+            backend = open_backend("sim", cable=spec, seed=1)
+        except BackendError as exc:
+            pytest.skip(f"sim backend not available: {exc}")
+        with backend:
+            context = RobotContext(backend, RunConfig(cable=spec, seed=1))
+            root = load_tree(tree, context=context)
+            with RunLog(tmp_path / spec.name) as log:
+                result = run_tree(root, context, max_time_s=5.0, log=log)
+            assert result.status == "success", result.error
+            truth = backend.truth.plug_state() if spec.plug else None
+        ticks = read_log(tmp_path / spec.name).ticks
+        assert ticks
+        if spec.plug is None:
+            assert all("plug" not in t["truth"] for t in ticks)
+            continue
+        last = ticks[-1]["truth"]["plug"]
+        assert set(last) == {"depth_m", "radial_offset_m", "tilt_rad"}
+        # the plug dangles at the cable's end, far to the side of the jack
+        assert last["radial_offset_m"] > 0.05
+        assert last["depth_m"] == pytest.approx(truth.depth_m, abs=0.005)
+        assert last["radial_offset_m"] == pytest.approx(truth.radial_offset_m, abs=0.005)
