@@ -39,13 +39,15 @@ trees:
         # seated without the ease, 16 at 75 mA, 19 at 150 mA; 10 more, not used to choose
         # it: 8): at 100 mA and below the housing slid up in the eased grip, leaving the pin
         # 2-4 mm short of the seat, and at 50 mA one plug toppled out under the cable's weight.
-        # The ease takes a second: the push leaves the housing pressed 0.6-0.8 mm into the
-        # jack's top, and eased at once (800 -> 150 mA in one command) two plugs sprang 2 mm
-        # up in the grip, 13.5 and 13.9 mm deep, short of the seat (seeds 1014190122 and
-        # 76048053); eased over a second, both rose only to the top (15.1 and 15.2 mm).
+        # The ease is ramped: the push leaves the housing pressed 0.6-0.8 mm into the jack's
+        # top, and eased at once (800 -> 150 mA in one command) two plugs sprang 2 mm up in
+        # the grip, 13.5 and 13.9 mm deep, short of the seat (seeds 1014190122, 76048053);
+        # ramped over 1 s, both rose only to the top (15.2, 15.3 mm), but the demo's seed 0
+        # then kept its pin 0.54 mm off the bore's axis, where the quicker ease had let it
+        # centre. Over 0.4 s: seed 0 seated 0.37 mm off, 1014190122 15.1 mm deep.
         - behaviour: GraspCable
           name: ease the grip
-          params: {gripper: moving, current_ma: 150.0, min_object_width_m: 0.003, ramp_s: 1.0}
+          params: {gripper: moving, current_ma: 150.0, min_object_width_m: 0.003, ramp_s: 0.4}
         - behaviour: Wait
           name: let the pin settle
           params: {duration_s: 1.0}
