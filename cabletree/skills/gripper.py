@@ -65,7 +65,7 @@ class GripperSkill:
         starts after it: a squeeze eased at once lets go of whatever load the fingers held
         back at once (traced on ``bench insertion``: a plug pressed 0.6-0.8 mm into the jack's
         top, eased from 800 to 150 mA in one command, sprang 2 mm up in the grip and out of the
-        seat; eased over a second, it rose to the top and stayed).
+        seat; ramped down over 0.4 s or 1 s, it rose to the top and stayed).
 
         Args:
             current_ma: motor current limit (bounds the squeeze force).
