@@ -84,10 +84,27 @@ def test_yaml_composed_task_on_the_sim(load_tree, sim_context):
     assert sim_context.backend.moving_gripper.width() > 0.09  # released
 
 
-def test_sim_runs_are_bit_identical_for_a_seed(load_tree, cabletree_cable, tmp_path):
+def _logged_sim_run(load_tree, tree: str, spec, seed: int, log_dir, max_time_s: float):
+    """Run ``tree`` on the sim with a run log in ``log_dir`` (skip without the sim); the log
+    read back, and the plug's true state at the end (None without a plug)."""
     from cabletree.backends.factory import open_backend
     from cabletree.errors import BackendError
 
+    try:
+        backend = open_backend("sim", cable=spec, seed=seed)
+    except BackendError as exc:
+        pytest.skip(f"sim backend not available: {exc}")
+    with backend:
+        context = RobotContext(backend, RunConfig(cable=spec, seed=seed))
+        root = load_tree(tree, context=context)
+        with RunLog(log_dir) as log:
+            result = run_tree(root, context, max_time_s=max_time_s, log=log)
+        assert result.status == "success", result.error
+        plug = backend.truth.plug_state() if spec.plug else None
+    return read_log(log_dir), plug
+
+
+def test_sim_runs_are_bit_identical_for_a_seed(load_tree, cabletree_cable, tmp_path):
     tree = """
     cabletree: 1
     trees:
@@ -98,19 +115,8 @@ def test_sim_runs_are_bit_identical_for_a_seed(load_tree, cabletree_cable, tmp_p
             - {behaviour: GraspCable, params: {gripper: moving}}
             - {behaviour: MoveToJack, params: {offset_m: [0.0, 0.0, 0.1], speed_m_s: 0.2}}
     """
-    logs = []
-    for run in range(2):
-        try:
-            backend = open_backend("sim", cable=cabletree_cable, seed=5)
-        except BackendError as exc:
-            pytest.skip(f"sim backend not available: {exc}")
-        with backend:
-            context = RobotContext(backend, RunConfig(cable=cabletree_cable, seed=5))
-            root = load_tree(tree, context=context)
-            with RunLog(tmp_path / f"run{run}") as log:
-                result = run_tree(root, context, max_time_s=20.0, log=log)
-            assert result.status == "success", result.error
-        logs.append(read_log(tmp_path / f"run{run}"))
+    logs = [_logged_sim_run(load_tree, tree, cabletree_cable, 5, tmp_path / f"run{run}", 20.0)[0]
+            for run in range(2)]
     a, b = (np.array([r["tcp"] + [r["moving_width_m"]] for r in lg.ticks]) for lg in logs)
     assert a.shape == b.shape and a.shape[0] > 100
     assert np.array_equal(a, b)
@@ -121,9 +127,7 @@ def test_a_sim_tick_log_carries_the_plugs_true_pose_for_a_cable_with_a_plug(load
                                                                           tmp_path):
     """Each tick's truth record holds the plug's depth in the jack, its offset from the bore's
     axis and its tilt when the cable has a plug, and no plug record when it has none."""
-    from cabletree.backends.factory import open_backend
     from cabletree.cables import load_cable
-    from cabletree.errors import BackendError
 
     tree = """
     cabletree: 1
@@ -131,18 +135,8 @@ def test_a_sim_tick_log_carries_the_plugs_true_pose_for_a_cable_with_a_plug(load
       t: {behaviour: Wait, params: {duration_s: 0.1}}
     """
     for spec in (load_cable("headphone"), cabletree_cable):
-        try:
-            backend = open_backend("sim", cable=spec, seed=1)
-        except BackendError as exc:
-            pytest.skip(f"sim backend not available: {exc}")
-        with backend:
-            context = RobotContext(backend, RunConfig(cable=spec, seed=1))
-            root = load_tree(tree, context=context)
-            with RunLog(tmp_path / spec.name) as log:
-                result = run_tree(root, context, max_time_s=5.0, log=log)
-            assert result.status == "success", result.error
-            truth = backend.truth.plug_state() if spec.plug else None
-        ticks = read_log(tmp_path / spec.name).ticks
+        log, truth = _logged_sim_run(load_tree, tree, spec, 1, tmp_path / spec.name, 5.0)
+        ticks = log.ticks
         assert ticks
         if spec.plug is None:
             assert all("plug" not in t["truth"] for t in ticks)

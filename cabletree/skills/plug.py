@@ -757,7 +757,8 @@ class InsertSkill:
         dy, dtheta = est.y - y0, est.theta - theta0
         if abs(dy) <= self.SLIP_Y_M and abs(dtheta) <= self.SLIP_RAD:
             return None
-        rise = 0.0 if self._seat_descended is None else self._seat_descended - self._descended()
+        assert self._seat_descended is not None  # set with the stop that began the lift
+        rise = self._seat_descended - self._descended()
         return (f"the plug moved {dy * 1e3:+.2f} mm, {math.degrees(dtheta):+.1f} deg in the grip "
                 f"as the TCP rose {rise * 1e3:.2f} mm")
 
