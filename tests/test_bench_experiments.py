@@ -12,6 +12,7 @@ from cabletree.bench.experiments import (
     Trial,
     aggregate,
     condition_label,
+    metrics_figure,
     plot_metrics,
     plot_trajectories,
     run_trials,
@@ -107,6 +108,32 @@ def test_aggregate_report_and_plots(tmp_path, monkeypatch):
     for p in (png, traj):
         img = cv2.imread(str(p))
         assert img is not None and img.std() > 10  # not blank
+
+
+@pytest.mark.parametrize("groups", [1, 4])
+def test_metrics_legend_covers_no_tick_label_nor_bar(groups):
+    # session 24's single-group insertion plot had its legend over the y axis's "1.2"
+    import matplotlib.pyplot as plt
+
+    rows = [{"controller": "lqr", "cable": f"c{i}", "speed_m_s": 0.025,
+             "followed_fraction": 1.0, "followed_fraction_std": 0.02,
+             "distance_per_regrasp_norm": 0.7, "distance_per_regrasp_norm_std": 0.05,
+             "velocity_norm": 1.0, "velocity_norm_std": 0.01} for i in range(groups)]
+    fig = metrics_figure(rows, "demo")
+    try:
+        fig.canvas.draw()
+        ax = fig.axes[0]
+        legend = ax.get_legend().get_window_extent()
+        lo, hi = ax.get_ylim()
+        labels = [t for t in ax.get_yticklabels()
+                  if t.get_visible() and t.get_text() and lo <= t.get_position()[1] <= hi]
+        assert len(labels) >= 5
+        for t in labels:
+            assert not legend.overlaps(t.get_window_extent()), t.get_text()
+        for bar in ax.patches:
+            assert not legend.overlaps(bar.get_window_extent())
+    finally:
+        plt.close(fig)
 
 
 def test_dask_executor_gives_the_same_results(tmp_path, monkeypatch):

@@ -35,6 +35,7 @@ __all__ = [
     "Trial",
     "aggregate",
     "condition_label",
+    "metrics_figure",
     "plot_metrics",
     "plot_trajectories",
     "run_trials",
@@ -500,6 +501,22 @@ def plot_metrics(out_dir: str | Path, aggregates: Sequence[Mapping[str, Any]],
     Returns:
         The PNG's path.
     """
+    import matplotlib.pyplot as plt
+
+    fig = metrics_figure(aggregates, title, keys)
+    path = Path(out_dir) / filename
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def metrics_figure(aggregates: Sequence[Mapping[str, Any]], title: str,
+                   keys: Sequence[str] = CONDITION_KEYS) -> Any:
+    """The figure of :func:`plot_metrics` (a matplotlib ``Figure``; the caller closes it).
+
+    The y axis is labelled up to 1 only: above it is the legend's room, where a tick label
+    would lie under the legend.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -518,14 +535,12 @@ def plot_metrics(out_dir: str | Path, aggregates: Sequence[Mapping[str, Any]],
         ax.bar(x + (i - 1) * width, means, width, yerr=stds, capsize=3, label=name)
     ax.set_xticks(x, labels, fontsize=8)
     ax.set_ylim(0, 1.32)  # headroom for the legend: in a corner it hid the last group
+    ax.set_yticks(np.linspace(0.0, 1.0, 6))
     ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
     ax.set_title(title)
     ax.legend(fontsize=8, loc="upper center", ncol=len(metrics), frameon=False)
     fig.tight_layout()
-    path = Path(out_dir) / filename
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def plot_trajectories(out_dir: str | Path, records: Sequence[Mapping[str, Any]],
