@@ -48,3 +48,10 @@ def test_a_behaviour_that_never_runs_is_an_error(tmp_path):
     proc, lines = _branch(tmp_path, "no such behaviour", "[{}]")
     assert proc.returncode == 2
     assert "never ran" in proc.stderr and not lines
+
+
+@pytest.mark.parametrize("variants", ["not json", '{"a": 1}', "[1, 2]"])
+def test_variants_that_are_not_a_list_of_objects_exit_2(tmp_path, variants):
+    proc, lines = _branch(tmp_path, GRIP, variants)
+    assert proc.returncode == 2
+    assert "--variants" in proc.stderr and not lines

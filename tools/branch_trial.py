@@ -70,7 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", required=True, help="JSON list of variants")
     ap.add_argument("--out", required=True, type=Path, help="JSON lines, one per variant")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--cable", default=None)
+    ap.add_argument("--cable", default=None,
+                    help="cable preset or file (default: headphone for a headphone tree, "
+                         "else usb_nylon)")
     ap.add_argument("--controller", default="lqr")
     ap.add_argument("--speed", type=float, default=0.025)
     ap.add_argument("--jack-clearance", type=float, default=1e-4)
@@ -78,19 +80,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-time", type=float, default=150.0)
     ap.add_argument("--jobs", type=int, default=2, help="children at once")
     args = ap.parse_args(argv)
-    variants = json.loads(args.variants)
+    try:
+        variants = json.loads(args.variants)
+    except json.JSONDecodeError as exc:
+        ap.error(f"--variants is not JSON: {exc}")
     if not isinstance(variants, list) or not all(isinstance(v, dict) for v in variants):
         ap.error("--variants must be a JSON list of objects")
 
     from cabletree.backends.pybullet import SimBackend
     from cabletree.cables import load_cable
+    from cabletree.errors import CabletreeError
     from cabletree.runner import run_tree
     from cabletree.skills.context import RobotContext, RunConfig
     from cabletree.tree_loader import load_trees
 
-    trees = load_trees(args.tree)
-    cable = load_cable(args.cable or ("headphone" if "headphone" in args.tree.name
-                                      else "usb_nylon"))
+    try:
+        trees = load_trees(args.tree)
+        cable = load_cable(args.cable or ("headphone" if "headphone" in args.tree.name
+                                          else "usb_nylon"))
+    except (CabletreeError, OSError) as exc:
+        print(f"branch_trial: {exc}", file=sys.stderr)
+        return 2
     config = RunConfig(controller=args.controller, speed_m_s=args.speed, cable=cable,
                        seed=args.seed)
     context = RobotContext(None, config)
