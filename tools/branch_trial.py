@@ -3,10 +3,11 @@
 A tracing tool for developers (Linux: it forks). The run goes as ``cabletree run`` would, up
 to the first tick on which the behaviour named ``--at`` is the tree's tip; there the process
 forks once per variant, each child changes what its variant says and runs on to the end, and
-each writes one JSON line: the variant and the ``run --json`` fields. Everything before the
-branch is simulated once, and every child starts from the very same state, so two variants
-differ only by what they change (two empty variants give the same line but for the wall
-time).
+each writes one JSON line: the variant and the fields of a benchmark trial
+(:func:`cabletree.bench.trials.run_trial`: ``run --json``'s and the trajectory). Everything
+before the branch is simulated once, and every child starts from the very same state, so two
+variants differ only by what they change (two empty variants give the same line but for the
+wall time).
 
 A variant is a JSON object with any of:
 
@@ -87,26 +88,14 @@ def main(argv: list[str] | None = None) -> int:
     if not isinstance(variants, list) or not all(isinstance(v, dict) for v in variants):
         ap.error("--variants must be a JSON list of objects")
 
-    from cabletree.backends.pybullet import SimBackend
-    from cabletree.cables import load_cable
+    from cabletree.bench.trials import run_trial
     from cabletree.errors import CabletreeError
-    from cabletree.runner import run_tree
-    from cabletree.skills.context import RobotContext, RunConfig
-    from cabletree.tree_loader import load_trees
 
-    try:
-        trees = load_trees(args.tree)
-        cable = load_cable(args.cable or ("headphone" if "headphone" in args.tree.name
-                                          else "usb_nylon"))
-    except (CabletreeError, OSError) as exc:
-        print(f"branch_trial: {exc}", file=sys.stderr)
-        return 2
-    config = RunConfig(controller=args.controller, speed_m_s=args.speed, cable=cable,
-                       seed=args.seed)
-    context = RobotContext(None, config)
-    root = trees.build(context, None)
-    backend = SimBackend(cable, seed=args.seed, jack_clearance_m=args.jack_clearance,
-                         jack_pose_error_m=args.jack_error)
+    condition = {"tree": str(args.tree), "controller": args.controller,
+                 "cable": args.cable or ("headphone" if "headphone" in args.tree.name
+                                         else "usb_nylon"),
+                 "speed_m_s": args.speed, "max_time_s": args.max_time,
+                 "jack_clearance_m": args.jack_clearance, "jack_pose_error_m": args.jack_error}
     state: dict[str, Any] = {"branched": False, "variant": None}
 
     def observer(tree: Any, ctx: Any, t: float) -> None:
@@ -130,14 +119,14 @@ def main(argv: list[str] | None = None) -> int:
             os.waitpid(pid, 0)
         os._exit(0)
 
-    with backend:
-        context.backend = backend
-        result = run_tree(root, context, max_time_s=args.max_time, tree_name=trees.main or "",
-                          observers=[observer])
+    try:
+        out = run_trial(condition, args.seed, observers=[observer])
+    except (CabletreeError, OSError) as exc:
+        print(f"branch_trial: {exc}", file=sys.stderr)
+        return 2
     if state["variant"] is None:
         print(f"branch_trial: '{args.at}' never ran", file=sys.stderr)
         return 2
-    out = result.to_json()
     out["variant"] = state["variant"]
     with args.out.open("a") as f:
         f.write(json.dumps(out) + "\n")

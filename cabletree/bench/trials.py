@@ -9,6 +9,7 @@ the robot's skills never do.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,8 @@ def _tree_path(name: str) -> Path:
     return TREES / name
 
 
-def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
+def run_trial(condition: dict[str, Any], seed: int,
+              observers: Sequence[Callable[..., None]] = ()) -> dict[str, Any]:
     """Run one trial.
 
     Args:
@@ -38,6 +40,8 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
             ``tactile`` (SimTactileSensor options, over the faults': ``latency_s``,
             ``drop_probability``, ``extra_noise_sigma``) and ``log_dir`` (keep the run log).
         seed: the trial's seed.
+        observers: further run observers (``observer(tree, context, t)`` after each tick,
+            as :func:`~cabletree.runner.run_tree` takes them).
 
     Returns:
         The ``run --json`` fields, ``trajectory`` (``[[t, x, y], ...]``), ``faults`` (the
@@ -69,7 +73,7 @@ def run_trial(condition: dict[str, Any], seed: int) -> dict[str, Any]:
     with backend:
         context.backend = backend
         result = run_tree(root, context, max_time_s=float(condition.get("max_time_s", 150.0)),
-                          log=log, tree_name=trees.main or "", observers=[watch])
+                          log=log, tree_name=trees.main or "", observers=[watch, *observers])
     out = result.to_json()
     out.update(watch.to_json())
     out["trajectory"] = log.trajectory

@@ -31,6 +31,7 @@ round pin may turn freely about its own axis.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -508,7 +509,7 @@ class InsertSkill:
         self._confirm_from: float | None = None
         self._confirm_d = 0.0
         self._thetas: list[float] = []
-        self._grip: list[tuple[float, float]] = []
+        self._grip: deque[tuple[float, float]] = deque(maxlen=5)
         self._grip_at_stop: tuple[float, float] | None = None
         self._progress: list[tuple[float, float]] = []
         self._push_start_s = 0.0
@@ -559,7 +560,7 @@ class InsertSkill:
         self._start_s = self.backend.clock.now()
         self._timeout_s = timeout_s
         self._thetas = []
-        self._grip = []
+        self._grip.clear()
         self._grip_at_stop = None
         self._d_limit = max_force_n * 1e-4
         self._d_seat = min(self.SEAT_FORCE_N, max_force_n) * 1e-4
@@ -702,7 +703,7 @@ class InsertSkill:
         est = self.reader.poll()
         if est is not None and est.valid and abs(est.y) <= AlignSkill.MAX_ABS_Y_M:
             self._thetas.append(est.theta)
-            self._grip = [*self._grip, (est.y, est.theta)][-5:]
+            self._grip.append((est.y, est.theta))
             if len(self._thetas) > 6 and near_seat:
                 turned = abs(est.theta - float(np.median(self._thetas[:-1])))
                 if turned > self.TURN_STOP_RAD:
