@@ -431,7 +431,8 @@ def read_data_file(path: str | Path) -> dict[str, Any]:
 
 
 def fit_data_file(data_path: str | Path, *, split: str = "trajectory", seed: int = 0,
-                  window: int = 9, command: str = "") -> tuple[CableModel, dict[str, Any]]:
+                  window: int = 9, command: str = "",
+                  theta_lowpass_s: float = 0.0) -> tuple[CableModel, dict[str, Any]]:
     """Fit a model to a data file and design its LQR gain.
 
     Args:
@@ -440,6 +441,8 @@ def fit_data_file(data_path: str | Path, *, split: str = "trajectory", seed: int
         seed: seed of the trajectory split.
         window: Savitzky-Golay window, samples.
         command: the command line to record in the model.
+        theta_lowpass_s: the low-pass time constant the LQR follower is to put on theta's
+            estimate (:attr:`CableModel.theta_lowpass_s`; recorded, not used by the fit).
 
     Returns:
         ``(model, report)``: the model and the JSON-able metrics. With a ``truth_state``
@@ -499,7 +502,9 @@ def fit_data_file(data_path: str | Path, *, split: str = "trajectory", seed: int
         **{k: v for k, v in report.items() if k != "K"},
     }
     model = CableModel(A=fit.A, B=fit.B, K=K, Q=Q, R=R, dt_s=data["dt_s"],
-                       cable=data["cable"] or "unknown", metadata=metadata)
+                       cable=data["cable"] or "unknown", metadata=metadata,
+                       theta_lowpass_s=theta_lowpass_s)
+    report["theta_lowpass_s"] = theta_lowpass_s
     return model, report
 
 
@@ -517,6 +522,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the trajectory split")
     p.add_argument("--window", type=int, default=9,
                    help="Savitzky-Golay smoothing window, samples (odd, default 9)")
+    p.add_argument("--theta-lowpass", type=float, default=0.0, metavar="SECONDS",
+                   help="time constant of the low-pass the LQR follower puts on theta's "
+                   "estimate, recorded in the model (default 0: none)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run_fit)
 
@@ -592,10 +600,16 @@ def _run_collect(args: argparse.Namespace) -> int:
 
 
 def _run_fit(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.theta_lowpass) and args.theta_lowpass >= 0):
+        raise ConfigError(f"--theta-lowpass must be a number of seconds >= 0, got "
+                          f"{args.theta_lowpass}")
     command = shlex.join(["cabletree", "fit", args.data, "--out", args.out, "--split",
-                          args.split, "--seed", str(args.seed), "--window", str(args.window)])
+                          args.split, "--seed", str(args.seed), "--window", str(args.window)]
+                         + (["--theta-lowpass", f"{args.theta_lowpass:g}"]
+                            if args.theta_lowpass else []))
     model, report = fit_data_file(args.data, split=args.split, seed=args.seed,
-                                  window=args.window, command=command)
+                                  window=args.window, command=command,
+                                  theta_lowpass_s=args.theta_lowpass)
     try:
         model.save(args.out)
     except OSError as exc:

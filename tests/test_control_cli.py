@@ -46,6 +46,18 @@ def test_fit_prints_a_summary(tmp_path, data_file, capsys):
     assert "cross-validation by trajectory" in text
 
 
+def test_fit_records_the_theta_low_pass_for_the_follower(tmp_path, data_file, capsys):
+    out = tmp_path / "m.json"
+    assert main(["fit", str(data_file), "--out", str(out), "--theta-lowpass", "0.5",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["theta_lowpass_s"] == 0.5
+    model = CableModel.load(out)
+    assert model.theta_lowpass_s == 0.5
+    assert model.metadata["commands"][1].endswith("--theta-lowpass 0.5")
+    assert main(["fit", str(data_file), "--out", str(out), "--theta-lowpass", "-1"]) == 2
+    assert "--theta-lowpass" in capsys.readouterr().err
+
+
 def test_fit_user_errors_exit_2(tmp_path, capsys):
     assert main(["fit", str(tmp_path / "none.npz"), "--out", str(tmp_path / "m.json")]) == 2
     assert "data file not found" in capsys.readouterr().err

@@ -210,3 +210,20 @@ def test_cabletree_model_selects_another_model_file(tmp_path, fit, monkeypatch):
     monkeypatch.setenv("CABLETREE_MODEL", str(tmp_path / "missing.json"))
     with pytest.raises(ConfigError, match=r"missing\.json"):
         load_default_model()
+
+
+def test_the_theta_low_pass_round_trips_and_files_without_it_get_none(tmp_path, fit):
+    m = model(fit)
+    m.theta_lowpass_s = 0.5
+    path = tmp_path / "m.json"
+    m.save(path)
+    assert CableModel.load(path).theta_lowpass_s == 0.5
+    data = json.loads(path.read_text())
+    del data["theta_lowpass_s"]  # a file written before the field existed
+    path.write_text(json.dumps(data))
+    assert CableModel.load(path).theta_lowpass_s == 0.0
+    for bad in (-1.0, True, "0.5"):
+        data["theta_lowpass_s"] = bad
+        path.write_text(json.dumps(data))
+        with pytest.raises(ConfigError, match=r"field 'theta_lowpass_s'.*>= 0"):
+            CableModel.load(path)

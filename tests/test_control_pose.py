@@ -8,6 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cabletree.control.pose import (
+    LowPass,
     LQRController,
     OpenLoopController,
     PController,
@@ -135,3 +136,26 @@ def test_p_controller_noise_can_be_held_for_several_calls():
     assert vy[4] == vy[7] != vy[8]
     with pytest.raises(ValueError, match="noise_hold_calls"):
         PController(noise_hold_calls=0)
+
+
+def test_low_pass_passes_its_first_sample_then_follows_a_step_with_its_time_constant():
+    f = LowPass(0.5)
+    assert f.update(0.2, 0.0) == 0.2  # the first sample after a reset starts the filter
+    dt = 1.0 / 30.0
+    values = [f.update(1.2, dt) for _ in range(15)]  # 0.5 s of a step of 1.0
+    assert values == sorted(values) and all(0.2 < v < 1.2 for v in values)
+    assert values[-1] == pytest.approx(0.2 + (1.0 - math.exp(-1.0)), rel=1e-9)
+    assert f.update(5.0, 0.0) == values[-1]  # no time passed: nothing changes
+    f.reset()
+    assert f.update(-3.0, dt) == -3.0
+
+
+def test_low_pass_with_no_time_constant_passes_every_sample():
+    f = LowPass(0.0)
+    assert [f.update(v, 1 / 30) for v in (0.1, -0.4, 0.3)] == [0.1, -0.4, 0.3]
+
+
+@pytest.mark.parametrize("tau", [-0.1, math.inf, math.nan])
+def test_low_pass_refuses_a_bad_time_constant(tau):
+    with pytest.raises(ValueError, match="time_constant_s"):
+        LowPass(tau)

@@ -9,6 +9,8 @@ and on a plug's housing it does not take the housing for a prying cable.
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from cabletree.backends.base import Rate
@@ -156,3 +158,55 @@ def test_the_fall_check_stays_on_until_the_last_centimetres_of_the_cable():
         ctx.stats.follow_distance_m = followable - 0.5 * FALL_WATCH_END_M
         assert not follow.about_to_fall()
         follow.stop()
+
+
+class TurningReader(RubbingReader):
+    """A reading whose theta steps from 0 to ``step_rad`` after ``after_s``, stamped with the
+    backend clock (the filter's time base)."""
+
+    def __init__(self, clock, step_rad: float = 0.2, after_s: float = 0.2):
+        super().__init__(friction_d_m=0.3e-3)
+        self.clock, self.step_rad, self.after_s = clock, step_rad, after_s
+        self.start_s = clock.now()
+
+    def poll(self) -> CableEstimate:
+        now = self.clock.now()
+        theta = self.step_rad if now - self.start_s >= self.after_s else 0.0
+        self.latest = CableEstimate(y=0.0, theta=theta, quality=1.0, valid=True, width=0.003,
+                                    contact_area=6e-5, friction_d=self.friction_d_m, stamp_s=now)
+        return self.latest
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.5])
+def test_the_lqr_state_takes_theta_through_the_models_low_pass(tau, tmp_path, monkeypatch):
+    from cabletree.control.model import load_default_model
+
+    model = load_default_model()
+    model.theta_lowpass_s = tau
+    path = tmp_path / "model.json"
+    model.save(path)
+    monkeypatch.setenv("CABLETREE_MODEL", str(path))
+    spec = load_cable("usb_nylon")
+    backend = KinematicBackend(spec)
+    with backend:
+        backend.moving_gripper.object_width_m = spec.diameter_m
+        ctx = RobotContext(backend, RunConfig(cable=spec, seed=0, controller="lqr"))
+        reader = TurningReader(backend.clock)
+        ctx._skills["tactile.moving"] = reader
+        rate = Rate(backend.clock, ctx.config.control_rate_hz)
+        follow = ctx.skill("follow")
+        follow.start(max_travel_m=0.45)
+        thetas = []
+        for _ in range(round(0.7 * ctx.config.control_rate_hz)):  # the step, then 0.5 s
+            follow.step()
+            thetas.append(float(follow.state[1]))
+            rate.sleep()
+        follow.stop()
+    assert thetas[0] == 0.0 and max(thetas) <= 0.2 + 1e-12
+    if tau == 0.0:
+        assert thetas[-1] == pytest.approx(0.2)
+    else:
+        # 0.5 s after the step: one time constant, 1 - 1/e of the way (one cycle's slack)
+        assert 0.2 * (1 - math.exp(-0.9)) < thetas[-1] < 0.2 * (1 - math.exp(-1.1))
+        assert follow.controller.last_phi_rad == pytest.approx(
+            -float(follow.controller.gain @ follow.state), abs=1e-12)

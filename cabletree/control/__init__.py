@@ -20,6 +20,7 @@ from cabletree.control.model import (
 )
 from cabletree.control.pose import (
     CONTROLLERS,
+    LowPass,
     LQRController,
     OpenLoopController,
     PController,
@@ -39,6 +40,7 @@ __all__ = [
     "GripConfig",
     "GripController",
     "LQRController",
+    "LowPass",
     "OpenLoopController",
     "PController",
     "PoseController",

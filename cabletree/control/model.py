@@ -380,6 +380,9 @@ class CableModel:
         dt_s: sample period of the data the model was fitted on.
         cable: name of the cable it was trained on.
         metadata: provenance and metrics (command lines, split, R^2, speed, ...).
+        theta_lowpass_s: time constant of the low-pass the LQR follower puts on theta's
+            estimate before ``phi = -K x`` (:class:`cabletree.control.pose.LowPass`); 0, the
+            default and what files without the field get, feeds the estimate as it is.
     """
 
     A: np.ndarray
@@ -390,6 +393,7 @@ class CableModel:
     dt_s: float
     cable: str
     metadata: dict[str, Any] = field(default_factory=dict)
+    theta_lowpass_s: float = 0.0
 
     def closed_loop_eigenvalues(self) -> np.ndarray:
         """Eigenvalues of ``A - B K`` (continuous time: stable when all real parts < 0)."""
@@ -414,6 +418,7 @@ class CableModel:
             "Q": self.Q.tolist(),
             "R": self.R.tolist(),
             "closed_loop_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
+            "theta_lowpass_s": self.theta_lowpass_s,
             "metadata": self.metadata,
         }
 
@@ -462,12 +467,17 @@ class CableModel:
         cable = data.get("cable")
         if not isinstance(cable, str) or not cable:
             raise ConfigError("expected the cable's name", Location(src), "cable")
+        lowpass = data.get("theta_lowpass_s", 0.0)
+        if (isinstance(lowpass, bool) or not isinstance(lowpass, int | float)
+                or not (math.isfinite(lowpass) and lowpass >= 0)):
+            raise ConfigError(f"expected a number >= 0 (seconds), got {lowpass!r}",
+                              Location(src), "theta_lowpass_s")
         metadata = data.get("metadata", {})
         if not isinstance(metadata, dict):
             raise ConfigError("expected a mapping", Location(src), "metadata")
         return cls(A=matrix("A", (3, 3)), B=matrix("B", (3, 1)), K=matrix("K", (1, 3)),
                    Q=matrix("Q", (3, 3)), R=matrix("R", (1, 1)), dt_s=float(dt), cable=cable,
-                   metadata=metadata)
+                   metadata=metadata, theta_lowpass_s=float(lowpass))
 
 
 def default_model_path() -> Path:

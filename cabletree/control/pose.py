@@ -41,6 +41,7 @@ from cabletree.types import Pose
 __all__ = [
     "CONTROLLERS",
     "LQRController",
+    "LowPass",
     "OpenLoopController",
     "PController",
     "PoseController",
@@ -235,6 +236,50 @@ class PController:
             self.last_noise_m_s = float(self._rng.uniform(-self.noise_m_s, self.noise_m_s))
         self._calls += 1
         return _planar_twist(speed_m_s, self.kp_v_per_s * y + self.last_noise_m_s)
+
+
+class LowPass:
+    """First-order low-pass of a sampled signal, ``v += (1 - exp(-dt / tau)) (x - v)``.
+
+    The LQR follower passes theta's estimate through one when its model asks for it
+    (:attr:`cabletree.control.model.CableModel.theta_lowpass_s`): in the simulator, theta's
+    estimate ripples as each capsule joint of the chain is drawn into the pads (0.6 Hz at
+    25 mm/s), and a model whose gain weighs theta strongly turns that ripple into a pull that
+    swings across the clamp. The first sample after :meth:`reset` passes unchanged.
+
+    Args:
+        time_constant_s: tau, seconds; 0 passes every sample through unchanged.
+
+    Raises:
+        ValueError: tau negative or not finite.
+    """
+
+    def __init__(self, time_constant_s: float):
+        if not (math.isfinite(time_constant_s) and time_constant_s >= 0):
+            raise ValueError(f"LowPass time_constant_s must be finite and >= 0, got "
+                             f"{time_constant_s}")
+        self.time_constant_s = float(time_constant_s)
+        self.value: float | None = None
+
+    def reset(self) -> None:
+        """Forget the signal: the next sample starts the filter."""
+        self.value = None
+
+    def update(self, sample: float, dt_s: float) -> float:
+        """Filter one sample.
+
+        Args:
+            sample: the new value.
+            dt_s: time since the previous sample, seconds (<= 0 keeps the filtered value).
+
+        Returns:
+            The filtered value.
+        """
+        if self.value is None or self.time_constant_s == 0.0:
+            self.value = float(sample)
+        elif dt_s > 0:
+            self.value += -math.expm1(-dt_s / self.time_constant_s) * (float(sample) - self.value)
+        return self.value
 
 
 class LQRController:

@@ -31,6 +31,7 @@ from cabletree.control.conditions import FallCheck, FallLimits
 from cabletree.control.grip import GripConfig, GripController
 from cabletree.control.model import load_default_model
 from cabletree.control.pose import (
+    LowPass,
     LQRController,
     PoseController,
     alpha_from_measurements,
@@ -129,6 +130,9 @@ class FollowSkill:
         self.state = np.zeros(3)
         self.controller: PoseController | None = None
         self.controller_name = ""
+        self._theta_filter = LowPass(0.0)
+        """Theta's low-pass for the pose state (the LQR model's ``theta_lowpass_s``)."""
+        self._theta_stamp_s: float | None = None
         self.speed_m_s = context.config.speed_m_s
         self.max_travel_m = 0.45
         self.message = ""
@@ -159,9 +163,12 @@ class FollowSkill:
         name = controller or cfg.controller
         if self.controller is None or name != self.controller_name:
             if name == "lqr":
-                self.controller = LQRController(load_default_model().K, max_phi_rad=MAX_PHI_RAD)
+                model = load_default_model()
+                self.controller = LQRController(model.K, max_phi_rad=MAX_PHI_RAD)
+                self._theta_filter = LowPass(model.theta_lowpass_s)
             else:
                 self.controller = make_pose_controller(name, noise_m_s=0.0, seed=cfg.seed)
+                self._theta_filter = LowPass(0.0)
             self.controller_name = name
         self.speed_m_s = cfg.speed_m_s if speed_m_s is None else speed_m_s
         self.max_travel_m = max_travel_m
@@ -192,6 +199,8 @@ class FollowSkill:
         self.reader.reset()
         self._about = False
         self.state = np.zeros(3)
+        self._theta_filter.reset()
+        self._theta_stamp_s = None
         if self.controller is not None:
             self.controller.reset()
 
@@ -266,6 +275,10 @@ class FollowSkill:
             if est.valid:
                 alpha = alpha_from_measurements(tcp, est.y, self.fixed_pose)
                 theta = cable_theta(tcp, est.theta, self.fixed_pose)
+                last = self._theta_stamp_s
+                theta = self._theta_filter.update(
+                    theta, est.stamp_s - last if last is not None else 0.0)
+                self._theta_stamp_s = est.stamp_s
                 self.state = np.array([est.y, theta, alpha])
             self._about = self.fall.update(est)
             self.reader.plug.update(est)
