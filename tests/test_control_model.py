@@ -227,3 +227,40 @@ def test_the_theta_low_pass_round_trips_and_files_without_it_get_none(tmp_path, 
         path.write_text(json.dumps(data))
         with pytest.raises(ConfigError, match=r"field 'theta_lowpass_s'.*>= 0"):
             CableModel.load(path)
+
+
+@pytest.mark.parametrize("name, window, lowpass", [("model_usb_nylon.json", 9, 0.0),
+                                                   ("model_usb_nylon_excited.json", 31, 0.5)])
+def test_each_shipped_model_is_what_fit_makes_of_its_shipped_data(name, window, lowpass):
+    """The packaged models are the output of their recorded commands: refitting the packaged
+    data gives the same matrices and metrics."""
+    import hashlib
+    import shlex
+
+    from cabletree.control.model import default_model_path
+    from cabletree.control_cli import fit_data_file
+
+    data_dir = default_model_path().parent
+    shipped = CableModel.load(data_dir / name)
+    fit_cmd = shlex.split(shipped.metadata["commands"][1])
+    data_path = data_dir / shipped.metadata["data_file"]
+    assert fit_cmd[:2] == ["cabletree", "fit"] and fit_cmd[2].endswith(data_path.name)
+    assert fit_cmd[fit_cmd.index("--window") + 1] == str(window)
+    assert hashlib.sha256(data_path.read_bytes()).hexdigest() == shipped.metadata["data_sha256"]
+    refit, report = fit_data_file(data_path, window=window, theta_lowpass_s=lowpass)
+    for matrix in ("A", "B", "K"):
+        np.testing.assert_allclose(getattr(refit, matrix), getattr(shipped, matrix), rtol=1e-9,
+                                   atol=1e-12)
+    assert shipped.theta_lowpass_s == lowpass and shipped.is_stable()
+    for state in ("y", "theta", "alpha"):
+        assert report["r2"][state] == pytest.approx(shipped.metadata["r2"][state], abs=1e-12)
+
+
+def test_the_excited_model_meets_the_fit_bar_on_its_split():
+    """#6's bar on the fit: validation R^2 >= 0.7 for y and theta, a stable closed loop (the
+    follow half of the bar is measured with ``cabletree run``, README)."""
+    from cabletree.control.model import default_model_path
+
+    model = CableModel.load(default_model_path().parent / "model_usb_nylon_excited.json")
+    assert model.metadata["r2"]["y"] >= 0.7 and model.metadata["r2"]["theta"] >= 0.7
+    assert model.metadata["closed_loop_eigenvalues_real_max"] < 0
