@@ -140,19 +140,19 @@ def test_p_controller_noise_can_be_held_for_several_calls():
 
 def test_low_pass_passes_its_first_sample_then_follows_a_step_with_its_time_constant():
     f = LowPass(0.5)
-    assert f.update(0.2, 0.0) == 0.2  # the first sample after a reset starts the filter
+    assert f.update(0.2, 10.0) == 0.2  # the first sample after a reset starts the filter
     dt = 1.0 / 30.0
-    values = [f.update(1.2, dt) for _ in range(15)]  # 0.5 s of a step of 1.0
+    values = [f.update(1.2, 10.0 + k * dt) for k in range(1, 16)]  # 0.5 s of a step of 1.0
     assert values == sorted(values) and all(0.2 < v < 1.2 for v in values)
     assert values[-1] == pytest.approx(0.2 + (1.0 - math.exp(-1.0)), rel=1e-9)
-    assert f.update(5.0, 0.0) == values[-1]  # no time passed: nothing changes
+    assert f.update(5.0, 10.5) == values[-1]  # no time passed: nothing changes
     f.reset()
-    assert f.update(-3.0, dt) == -3.0
+    assert f.update(-3.0, 10.6) == -3.0
 
 
 def test_low_pass_with_no_time_constant_passes_every_sample():
     f = LowPass(0.0)
-    assert [f.update(v, 1 / 30) for v in (0.1, -0.4, 0.3)] == [0.1, -0.4, 0.3]
+    assert [f.update(v, k / 30) for k, v in enumerate((0.1, -0.4, 0.3))] == [0.1, -0.4, 0.3]
 
 
 @pytest.mark.parametrize("tau", [-0.1, math.inf, math.nan])

@@ -260,21 +260,25 @@ class LowPass:
                              f"{time_constant_s}")
         self.time_constant_s = float(time_constant_s)
         self.value: float | None = None
+        self._stamp_s = 0.0
 
     def reset(self) -> None:
         """Forget the signal: the next sample starts the filter."""
         self.value = None
 
-    def update(self, sample: float, dt_s: float) -> float:
+    def update(self, sample: float, stamp_s: float) -> float:
         """Filter one sample.
 
         Args:
             sample: the new value.
-            dt_s: time since the previous sample, seconds (<= 0 keeps the filtered value).
+            stamp_s: its time stamp, seconds (no later than the previous one: the filtered
+                value stays).
 
         Returns:
             The filtered value.
         """
+        dt_s = stamp_s - self._stamp_s
+        self._stamp_s = stamp_s
         if self.value is None or self.time_constant_s == 0.0:
             self.value = float(sample)
         elif dt_s > 0:

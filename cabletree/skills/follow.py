@@ -132,7 +132,6 @@ class FollowSkill:
         self.controller_name = ""
         self._theta_filter = LowPass(0.0)
         """Theta's low-pass for the pose state (the LQR model's ``theta_lowpass_s``)."""
-        self._theta_stamp_s: float | None = None
         self.speed_m_s = context.config.speed_m_s
         self.max_travel_m = 0.45
         self.message = ""
@@ -200,7 +199,6 @@ class FollowSkill:
         self._about = False
         self.state = np.zeros(3)
         self._theta_filter.reset()
-        self._theta_stamp_s = None
         if self.controller is not None:
             self.controller.reset()
 
@@ -275,10 +273,7 @@ class FollowSkill:
             if est.valid:
                 alpha = alpha_from_measurements(tcp, est.y, self.fixed_pose)
                 theta = cable_theta(tcp, est.theta, self.fixed_pose)
-                last = self._theta_stamp_s
-                theta = self._theta_filter.update(
-                    theta, est.stamp_s - last if last is not None else 0.0)
-                self._theta_stamp_s = est.stamp_s
+                theta = self._theta_filter.update(theta, est.stamp_s)
                 self.state = np.array([est.y, theta, alpha])
             self._about = self.fall.update(est)
             self.reader.plug.update(est)
