@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import Any
 
@@ -188,6 +189,9 @@ def _run(args: argparse.Namespace) -> int:
 
     if not (args.speed > 0):
         raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    if not (args.max_time > 0 and math.isfinite(args.max_time)):
+        raise ConfigError(f"--max-time must be a finite number of seconds > 0, got "
+                          f"{args.max_time}")
     trees = load_trees(args.tree)
     cable = load_cable(args.cable)
     config = RunConfig(controller=args.controller, speed_m_s=args.speed, cable=cable,

@@ -56,6 +56,8 @@ def test_run_refuses_a_tree_whose_skills_are_missing_before_opening_the_robot(
     (["--cable", "no_such_cable"], "no_such_cable"),
     (["--backend", "real"], "needs a hardware file"),
     (["--speed", "-1"], "--speed must be > 0"),
+    (["--max-time", "-3"], "--max-time must be a finite number of seconds > 0"),
+    (["--max-time", "nan"], "--max-time must be a finite number of seconds > 0"),
 ])
 def test_run_user_errors_exit_2(tmp_path, capsys, argv, message):
     tree = tmp_path / "t.yaml"
