@@ -168,6 +168,13 @@ def test_model_file_round_trips(tmp_path, fit):
     assert back.is_stable()
 
 
+def test_saving_a_model_creates_its_directory_and_leaves_no_temporary_file(tmp_path, fit):
+    path = tmp_path / "models" / "new" / "m.json"
+    model(fit).save(path)
+    assert CableModel.load(path).cable == "usb_nylon"
+    assert [p.name for p in path.parent.iterdir()] == ["m.json"]
+
+
 def test_bad_model_files_name_the_problem(tmp_path, fit):
     path = tmp_path / "m.json"
     with pytest.raises(ConfigError, match="not found"):

@@ -423,8 +423,11 @@ class CableModel:
         }
 
     def save(self, path: str | Path) -> None:
-        """Write the model as JSON."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        """Write the model as JSON, atomically (a reader sees the old file or the whole new
+        one), creating the parent directory if needed."""
+        from cabletree.runlog import atomic_write_text
+
+        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> CableModel:
