@@ -78,6 +78,8 @@ class RunResult:
             None when no insertion was attempted or known).
         sim_time_s: backend-clock time the run took.
         wall_time_s: wall-clock time the run took.
+        cpu_time_s: the process's CPU time over the run (all its threads); on a shared
+            machine, wall time minus this is time spent waiting for a core.
         seed: the run's seed.
         cable: the cable's name, if known.
         controller: the pose controller asked for.
@@ -105,6 +107,7 @@ class RunResult:
     inserted: bool | None = None
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
+    cpu_time_s: float = 0.0
     seed: int = 0
     cable: str | None = None
     controller: str = ""
@@ -275,7 +278,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     config = context.config
     clock = backend.clock
     tree = py_trees.trees.BehaviourTree(root)
-    wall_start = time.perf_counter()
+    wall_start, cpu_start = time.perf_counter(), time.process_time()
     t0 = clock.now()
     status = "error"
     error: str | None = None
@@ -320,6 +323,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
         threads.close()
     result = _summary(context, status, ticks, clock.now() - t0,
                       time.perf_counter() - wall_start, tree_name)
+    result.cpu_time_s = time.process_time() - cpu_start
     result.error, result.exception = error, exception
     if log is not None:
         log.summary(result.to_json())

@@ -63,7 +63,7 @@ def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):
         {"tree": str(tree), "controller": "p", "cable": "usb_nylon", "speed_m_s": 0.025}])
     args = argparse.Namespace(trials=2, jobs=1, out=str(tmp_path / "out"), executor="local",
                               scheduler=None, report=str(tmp_path / "docs" / "results.md"),
-                              max_time=5.0, no_progress=True)
+                              max_time=5.0, no_progress=True, reference_s=0.3)
     result = run_suites([suite], args)
     assert len(result["trials"]) == 2
     for t in result["trials"]:
@@ -86,10 +86,23 @@ def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):
     assert "results_images/tiny_metrics.png" in docs
     assert cv2.imread(str(tmp_path / "docs" / "results_images" / "tiny_metrics.png")) is not None
     assert "tiny" in summarise(result)
+    # the machine's speed, measured before and after, and this run's wall time
+    machine, run = result["machine"], result["run"]
+    assert machine["cpus"] >= 1 and machine["cpu"]
+    for when in ("before", "after"):
+        assert machine[when]["reference_s"] == pytest.approx(0.3, abs=0.01)
+        assert machine[when]["physics_real_time_factor"] > 0
+    assert run["trials_run"] == 2 and run["trials_reused"] == 0 and run["wall_time_s"] > 0
+    assert json.loads((out / "results.json").read_text())["run"] == run
+    assert "2 trials in" in (out / "report.md").read_text()
     # resuming: nothing runs again, same records
+    args.reference_s = 0.0
     again = run_suites([suite], args)
     assert [t["wall_time_s"] for t in again["trials"]] == \
         [t["wall_time_s"] for t in result["trials"]]
+    assert again["run"]["trials_run"] == 0 and again["run"]["trials_reused"] == 2
+    assert "before" not in again["machine"]
+    assert "speed not measured" in (out / "report.md").read_text()
 
 
 def test_a_faults_file_reaches_every_trial_of_a_suite(tmp_path):
@@ -175,3 +188,19 @@ def test_a_bad_clearance_list_exits_2_naming_it(bad, capsys):
         main(["bench", "insertion", "--clearances", bad])
     assert exc.value.code == 2
     assert "--clearances" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad", ["-1", "nan"])
+def test_a_bad_reference_time_exits_2_before_any_trial(bad, tmp_path, capsys):
+    from cabletree.cli import main
+    out = tmp_path / "out"
+    assert main(["bench", "controllers", "--trials", "1", "--out", str(out), "--no-progress",
+                 "--reference-s", bad]) == 2
+    assert "--reference-s" in capsys.readouterr().err
+    assert not list(out.glob("trials/*.json"))
+
+
+def test_the_machine_reference_refuses_an_empty_episode():
+    from cabletree.bench.speed import machine_reference
+    with pytest.raises(ValueError, match="duration"):
+        machine_reference(0.0)

@@ -34,7 +34,7 @@ def test_branches_replay_the_same_state_and_a_variant_changes_the_run(tmp_path):
     assert len(lines) == 3
 
     def fields(rec: dict) -> dict:
-        return {k: v for k, v in rec.items() if k not in ("wall_time_s", "variant")}
+        return {k: v for k, v in rec.items() if k not in ("wall_time_s", "cpu_time_s", "variant")}
 
     plain = [r for r in lines if not r["variant"]]
     changed = [r for r in lines if r["variant"]]

@@ -155,6 +155,7 @@ def test_timeout_decorator_counts_backend_time_not_wall_time(load_tree, kinemati
     assert result.status == "failure"
     assert result.sim_time_s == pytest.approx(0.5, abs=2.0 / 125)
     assert result.wall_time_s < result.sim_time_s  # the kinematic clock runs ahead of the wall
+    assert 0.0 < result.cpu_time_s < result.sim_time_s
 
 
 def test_run_time_limit(load_tree, kinematic_context):
@@ -268,7 +269,7 @@ def test_run_json_fields_are_all_there(load_tree, kinematic_context):
     out = run_tree(root, kinematic_context).to_json()
     for key in ("status", "followed_fraction", "regrasps", "emergency_regrasps",
                 "distance_per_regrasp_m", "mean_speed_m_s", "plug_detected", "inserted",
-                "sim_time_s", "wall_time_s", "seed", "cable", "controller",
+                "sim_time_s", "wall_time_s", "cpu_time_s", "seed", "cable", "controller",
                 "force_limited_commands"):
         assert key in out
     assert out["force_limited_commands"] == 0  # nothing touched, nothing limited

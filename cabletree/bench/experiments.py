@@ -35,12 +35,14 @@ __all__ = [
     "Trial",
     "aggregate",
     "condition_label",
+    "finished_trial_keys",
     "metrics_figure",
     "plot_metrics",
     "plot_trajectories",
     "run_trials",
     "trial_seed",
     "write_report",
+    "write_results",
 ]
 
 WORKSPACE_M = 0.45
@@ -217,9 +219,36 @@ def run_trials(
         elif todo:
             _run_local(todo, trial_fn, jobs, finish, bar)
     records = [{**done[t.key], "suite": t.suite, "seed_suite": t.home} for t in trials]
-    atomic_write_text(out / "results.json", json.dumps({"trials": records}, indent=1,
-                                                        default=float))
+    write_results(out, records)
     return records
+
+
+def finished_trial_keys(out_dir: str | Path) -> set[str]:
+    """Keys of the trials already finished in a results directory (what a rerun skips).
+
+    Args:
+        out_dir: results directory (its ``trials/``); a missing one has none.
+    """
+    trial_dir = Path(out_dir) / "trials"
+    return set(_load_done(trial_dir)) if trial_dir.is_dir() else set()
+
+
+def write_results(out_dir: str | Path, records: Sequence[Mapping[str, Any]],
+                  **extra: Any) -> Path:
+    """Write ``results.json`` atomically: ``{"trials": records, **extra}``.
+
+    Args:
+        out_dir: results directory.
+        records: trial records (:func:`run_trials`).
+        extra: further top-level fields (the paper suites add ``machine`` and ``run``).
+
+    Returns:
+        The file's path.
+    """
+    path = Path(out_dir) / "results.json"
+    atomic_write_text(path, json.dumps({"trials": list(records), **extra}, indent=1,
+                                       default=float))
+    return path
 
 
 def _run_local(todo, trial_fn, jobs, finish, bar) -> None:
@@ -333,7 +362,7 @@ class _Progress:
 
 METRICS = ("followed_fraction", "regrasps", "emergency_regrasps", "distance_per_regrasp_norm",
            "velocity_norm", "inserted", "plug_detected", "false_plug_detection",
-           "plug_detect_error_m", "sim_time_s", "wall_time_s")
+           "plug_detect_error_m", "sim_time_s", "wall_time_s", "cpu_time_s")
 
 
 def _normalised(rec: Mapping[str, Any]) -> dict[str, float]:

@@ -25,7 +25,10 @@ paths). ``--report FILE`` also writes the report there (e.g. ``docs/results.md``
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import shutil
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,11 +36,14 @@ from typing import Any
 from cabletree.bench.experiments import (
     Trial,
     aggregate,
+    finished_trial_keys,
     plot_metrics,
     plot_trajectories,
     run_trials,
     write_report,
+    write_results,
 )
+from cabletree.bench.speed import cpu_model, machine_reference
 from cabletree.cables import PAPER_CABLES
 from cabletree.errors import ConfigError
 from cabletree.faults import load_faults
@@ -45,6 +51,11 @@ from cabletree.faults import load_faults
 __all__ = ["SUITES", "PaperSuite", "Sweep", "home_suite"]
 
 TRIAL_FN = "cabletree.bench.trials:run_trial"
+
+REFERENCE_S = 5.0
+"""Default sim seconds of the machine-speed reference episode (about 1.7 s of wall time on a
+2-core VM at ~3x real time), run before and after a suite's trials
+(:func:`cabletree.bench.speed.machine_reference`)."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +186,10 @@ def configure_common(parser: argparse.ArgumentParser, default_trials: int) -> No
     parser.add_argument("--faults", default=None, metavar="FILE",
                         help="a faults file (cabletree.faults) applied to every trial")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--reference-s", type=float, default=REFERENCE_S, metavar="S",
+                        help="sim seconds of the speed suite's physics episode run on this "
+                        "machine before and after the trials, to record how fast it ran "
+                        f"(default {REFERENCE_S:g}; 0: not measured)")
 
 
 def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, Any]:
@@ -196,8 +211,22 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
             if extra:  # the file's faults under each condition's own
                 t.condition["faults"] = {**extra, **t.condition.get("faults", {})}
             trials.append(t)
+    reference_s = float(getattr(args, "reference_s", 0.0))
+    if not (math.isfinite(reference_s) and reference_s >= 0):
+        raise ConfigError(f"--reference-s must be a number of seconds >= 0, got {reference_s}")
+    keys = {t.key for t in trials}
+    reused = len(keys & finished_trial_keys(out))
+    machine: dict[str, Any] = {"cpu": cpu_model(), "cpus": os.cpu_count()}
+    if reference_s > 0:
+        machine["before"] = machine_reference(reference_s)
+    start = time.perf_counter()
     records = run_trials(trials, TRIAL_FN, out, jobs=args.jobs, executor=args.executor,
                          scheduler=args.scheduler, progress=not args.no_progress)
+    run = {"wall_time_s": time.perf_counter() - start, "trials_run": len(keys) - reused,
+           "trials_reused": reused, "jobs": args.jobs, "executor": args.executor}
+    if reference_s > 0:
+        machine["after"] = machine_reference(reference_s)
+    write_results(out, records, machine=machine, run=run)
     aggregates: list[dict[str, Any]] = []
     images: list[str] = []
     for suite in suites:
@@ -213,7 +242,8 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
         if traj is not None:
             images.append(traj.name)
     title = suites[0].title if len(suites) == 1 else "cabletree: the paper's experiments"
-    notes = [n for s in suites for n in s.notes] + _shared_notes(trials)
+    notes = ([_machine_note(machine, run)] + [n for s in suites for n in s.notes]
+             + _shared_notes(trials))
     report = write_report(out, title, aggregates, notes=notes, images=images)
     if args.report:
         dest = Path(args.report)
@@ -225,7 +255,23 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
             shutil.copy(out / name, img_dir / name)
             text = text.replace(f"]({name})", f"]({img_dir.name}/{name})")
         dest.write_text(text)
-    return {"trials": records, "aggregates": aggregates}
+    return {"trials": records, "aggregates": aggregates, "machine": machine, "run": run}
+
+
+def _machine_note(machine: dict[str, Any], run: dict[str, Any]) -> str:
+    """The report's line on the machine's speed and this run's wall time."""
+    where = " (on this machine, the dask client)" if run["executor"] == "dask" else ""
+    if "before" in machine:
+        before, after = machine["before"], machine["after"]
+        speed = (f"the simulator's physics ran {before['physics_real_time_factor']:.2f}x real "
+                 f"time before the trials and {after['physics_real_time_factor']:.2f}x after"
+                 f"{where} (`cabletree bench speed`'s episode, {before['reference_s']:g} s)")
+    else:
+        speed = "speed not measured (--reference-s 0)"
+    return (f"Machine: {machine['cpu']}, {machine['cpus']} CPUs; {speed}. This run: "
+            f"{run['trials_run']} trials in {run['wall_time_s']:.0f} s of wall time with "
+            f"{run['jobs']} {run['executor']} jobs ({run['trials_reused']} taken from an "
+            f"earlier run).")
 
 
 def _shared_notes(trials: list[Trial]) -> list[str]:
@@ -263,6 +309,8 @@ def summarise(result: dict[str, Any]) -> str:
                      f"{f(r, 'regrasps'):>5} {f(r, 'emergency_regrasps'):>5} "
                      f"{f(r, 'inserted'):>5} {f(r, 'false_plug_detection'):>5} "
                      f"{_mm(r):>11}")
+    if "run" in result and "machine" in result:
+        lines.append(_machine_note(result["machine"], result["run"]))
     return "\n".join(lines)
 
 

@@ -11,15 +11,17 @@ rendering time) by appending a function returning a dict of its figures.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from cabletree.backends.pybullet.world import PhysicsOptions
 
-__all__ = ["HELP", "MEASUREMENTS", "configure", "run", "summarise"]
+__all__ = ["HELP", "MEASUREMENTS", "configure", "cpu_model", "machine_reference", "run",
+           "summarise"]
 
 HELP = ("simulator speed: real-time factor of a 40 s following episode (physics only, and "
         "with both tactile sensors), tactile render time")
@@ -231,6 +233,51 @@ def measure_grip_continuity(args: argparse.Namespace) -> dict:
         slide(t_start + 0.2 + CONTINUITY_SLIDE_S)
     return {"grip_contact_lost_steps": counts["lost"],
             "grip_contact_checked_steps": counts["checked"]}
+
+
+def cpu_model() -> str:
+    """The processor's model name (Linux's ``/proc/cpuinfo``; else what :mod:`platform`
+    says, else the architecture)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.lower().startswith("model name") and ":" in line:
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_reference(duration_s: float = 10.0) -> dict[str, Any]:
+    """How fast this machine runs the simulator's physics now.
+
+    The speed suite's following episode (usb_nylon, physics only, nominal configuration,
+    seed 0) for ``duration_s`` of sim time. Benchmark wall times scale inversely with it: the
+    trials are the same on every machine, and most of their time is physics. A shared machine
+    also changes speed from one hour to the next (measured on one 2-core VM: 2.17x, then
+    2.83-2.91x, a few minutes apart), so the paper suites measure it before and after their
+    trials.
+
+    Args:
+        duration_s: sim seconds of the episode (> 0).
+
+    Returns:
+        ``physics_real_time_factor`` (sim time over wall time), ``physics_real_time_factor_cpu``
+        (over CPU time) and ``reference_s`` (the episode's sim time).
+
+    Raises:
+        ValueError: ``duration_s`` not > 0.
+    """
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"machine_reference needs a duration > 0, got {duration_s}")
+    args = argparse.Namespace(cable="usb_nylon", duration=float(duration_s), speed=0.025,
+                              seed=0, time_step=None, solver_iterations=None)
+    run_ = _physics_episode(args)
+    return {"physics_real_time_factor": run_["real_time_factor"],
+            "physics_real_time_factor_cpu": run_["real_time_factor_cpu"],
+            "reference_s": run_["sim_time_s"]}
 
 
 MEASUREMENTS: list[Callable[[argparse.Namespace], dict]] = [measure_physics,
