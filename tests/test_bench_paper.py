@@ -95,6 +95,7 @@ def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):
     assert run["trials_run"] == 2 and run["trials_reused"] == 0 and run["wall_time_s"] > 0
     assert json.loads((out / "results.json").read_text())["run"] == run
     assert "2 trials in" in (out / "report.md").read_text()
+    assert "Machine:" in summarise(result)
     # resuming: nothing runs again, same records
     args.reference_s = 0.0
     again = run_suites([suite], args)
