@@ -104,6 +104,9 @@ def test_trials_run_on_the_sim_and_the_outputs_are_written(tmp_path):
     assert again["run"]["trials_run"] == 0 and again["run"]["trials_reused"] == 2
     assert "before" not in again["machine"]
     assert "speed not measured" in (out / "report.md").read_text()
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    assert [r["trials_run"] for r in runs] == [2, 0]  # the first run's record survives
+    assert runs[0]["machine"]["before"]["physics_real_time_factor"] > 0
 
 
 def test_a_faults_file_reaches_every_trial_of_a_suite(tmp_path):

@@ -25,6 +25,7 @@ paths). ``--report FILE`` also writes the report there (e.g. ``docs/results.md``
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import shutil
@@ -216,6 +217,7 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
         raise ConfigError(f"--reference-s must be a number of seconds >= 0, got {reference_s}")
     keys = {t.key for t in trials}
     reused = len(keys & finished_trial_keys(out))
+    earlier = _earlier_runs(out)  # read before run_trials rewrites results.json
     machine: dict[str, Any] = {"cpu": cpu_model(), "cpus": os.cpu_count()}
     if reference_s > 0:
         machine["before"] = machine_reference(reference_s)
@@ -226,7 +228,9 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
            "trials_reused": reused, "jobs": args.jobs, "executor": args.executor}
     if reference_s > 0:
         machine["after"] = machine_reference(reference_s)
-    write_results(out, records, machine=machine, run=run)
+    # every invocation on this directory, oldest first: a resume keeps the earlier runs' times
+    runs = [*earlier, {**run, "machine": machine}]
+    write_results(out, records, machine=machine, run=run, runs=runs)
     aggregates: list[dict[str, Any]] = []
     images: list[str] = []
     for suite in suites:
@@ -256,6 +260,16 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
             text = text.replace(f"]({name})", f"]({img_dir.name}/{name})")
         dest.write_text(text)
     return {"trials": records, "aggregates": aggregates, "machine": machine, "run": run}
+
+
+def _earlier_runs(out: Path) -> list[dict[str, Any]]:
+    """The ``runs`` list of the results directory's previous ``results.json`` (none if it is
+    missing, unreadable or older than the field)."""
+    try:
+        runs = json.loads((out / "results.json").read_text(encoding="utf-8")).get("runs", [])
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [r for r in runs if isinstance(r, dict)] if isinstance(runs, list) else []
 
 
 def _machine_note(machine: dict[str, Any], run: dict[str, Any]) -> str:
