@@ -44,7 +44,7 @@ from cabletree.bench.experiments import (
     write_report,
     write_results,
 )
-from cabletree.bench.speed import cpu_model, machine_reference
+from cabletree.bench.speed import REFERENCE_S, cpu_model, machine_reference
 from cabletree.cables import PAPER_CABLES
 from cabletree.errors import ConfigError
 from cabletree.faults import load_faults
@@ -52,11 +52,6 @@ from cabletree.faults import load_faults
 __all__ = ["SUITES", "PaperSuite", "Sweep", "home_suite"]
 
 TRIAL_FN = "cabletree.bench.trials:run_trial"
-
-REFERENCE_S = 5.0
-"""Default sim seconds of the machine-speed reference episode (about 1.7 s of wall time on a
-2-core VM at ~3x real time), run before and after a suite's trials
-(:func:`cabletree.bench.speed.machine_reference`)."""
 
 
 @dataclass(frozen=True)

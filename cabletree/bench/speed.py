@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from cabletree.backends.pybullet.world import PhysicsOptions
 
-__all__ = ["HELP", "MEASUREMENTS", "configure", "cpu_model", "machine_reference", "run",
+__all__ = ["HELP", "MEASUREMENTS", "REFERENCE_S", "configure", "cpu_model", "machine_reference", "run",
            "summarise"]
 
 HELP = ("simulator speed: real-time factor of a 40 s following episode (physics only, and "
@@ -250,7 +250,13 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def machine_reference(duration_s: float = 10.0) -> dict[str, Any]:
+REFERENCE_S = 5.0
+"""Default sim seconds of the machine-speed reference episode (under 2 s of wall time on a
+2-core VM at ~3x real time), which the paper suites run before and after their trials
+(``bench --reference-s``)."""
+
+
+def machine_reference(duration_s: float = REFERENCE_S) -> dict[str, Any]:
     """How fast this machine runs the simulator's physics now.
 
     The speed suite's following episode (usb_nylon, physics only, nominal configuration,
