@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from cabletree.backends.pybullet.world import PhysicsOptions
 
-__all__ = ["HELP", "MEASUREMENTS", "REFERENCE_S", "configure", "cpu_model", "machine_reference", "run",
-           "summarise"]
+__all__ = ["HELP", "MEASUREMENTS", "REFERENCE_S", "configure", "cpu_model",
+           "machine_reference", "run", "summarise"]
 
 HELP = ("simulator speed: real-time factor of a 40 s following episode (physics only, and "
         "with both tactile sensors), tactile render time")
