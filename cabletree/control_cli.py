@@ -19,9 +19,12 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import io
 import json
 import math
 import shlex
+import tempfile
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,6 +51,7 @@ from cabletree.control.pose import (
     phi_from_velocity,
 )
 from cabletree.errors import ConfigError, Location
+from cabletree.runlog import atomic_write_bytes
 from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER
 from cabletree.types import CableEstimate, Pose, TactileFrame
 
@@ -405,12 +409,20 @@ def read_data_file(path: str | Path) -> dict[str, Any]:
         ConfigError: missing, unreadable, or missing/misshapen arrays (named).
     """
     src = str(path)
+    if not Path(path).exists():
+        raise ConfigError("data file not found", Location(src))
+    if Path(path).is_dir():
+        raise ConfigError("is a directory, expected a .npz data file", Location(src))
     try:
+        if not zipfile.is_zipfile(path):
+            # np.load would read a .npy array, or take any other file for a pickle
+            raise ConfigError("not an .npz archive (write one with 'cabletree collect')",
+                              Location(src))
         with np.load(path, allow_pickle=False) as npz:
             data = {k: npz[k] for k in npz.files}
     except FileNotFoundError:
         raise ConfigError("data file not found", Location(src)) from None
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ConfigError(f"not a readable .npz data file: {exc}", Location(src)) from None
     for key in _REQUIRED:
         if key not in data:
@@ -562,6 +574,7 @@ def _run_collect(args: argparse.Namespace) -> int:
                           f"{args.noise}")
     if args.noise_hold < 1:
         raise ConfigError(f"--noise-hold must be >= 1 cycle, got {args.noise_hold}")
+    out = _collect_out_path(args.out)  # checked before the (long) collection, not after
     command = shlex.join(["cabletree", "collect", "--cable", args.cable, "--samples",
                           str(args.samples), "--seed", str(args.seed), "--out", args.out,
                           "--speed", f"{args.speed:g}", "--kp-v", f"{args.kp_v:g}",
@@ -574,15 +587,17 @@ def _run_collect(args: argparse.Namespace) -> int:
                                max_trajectories=args.max_trajectories)
     progress = None if args.json else (lambda line: print(line, file=sys.stderr))
     data = collect(args.cable, settings, command, progress)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **data)
     try:
-        np.savez_compressed(args.out, **data)
+        atomic_write_bytes(out, buffer.getvalue())
     except OSError as exc:
-        raise ConfigError(f"cannot write the data: {exc.strerror}", Location(args.out)) from None
+        raise ConfigError(f"cannot write the data: {exc.strerror}", Location(str(out))) from None
     v = data["valid"]
     err = data["state"][v] - data["truth_state"][v]
     rms = np.sqrt(np.mean(err ** 2, axis=0)) if len(err) else np.full(3, np.nan)
     report = {
-        "out": args.out, "cable": str(data["cable"]), "samples": int(v.sum()),
+        "out": str(out), "cable": str(data["cable"]), "samples": int(v.sum()),
         "rows": len(v), "trajectories": len(data["trajectory_seeds"]),
         "end_reasons": [str(r) for r in data["end_reasons"]], "dt_s": data["dt_s"],
         "estimate_rms_error": dict(zip(STATE_NAMES, rms.tolist(), strict=True)),
@@ -595,8 +610,32 @@ def _run_collect(args: argparse.Namespace) -> int:
               f"(dt {data['dt_s'] * 1e3:.1f} ms); perception RMS error vs sim truth: y "
               f"{rms[0] * 1e3:.2f} mm, theta {math.degrees(rms[1]):.1f} deg, alpha "
               f"{math.degrees(rms[2]):.2f} deg")
-        print(f"wrote {args.out}")
+        print(f"wrote {out}")
     return 0 if report["complete"] else 1
+
+
+def _collect_out_path(out: str) -> Path:
+    """Where ``collect --out`` writes: the name given, with ``.npz`` added when it lacks one
+    (as NumPy names it), after checking that a file can be made there.
+
+    Raises:
+        ConfigError: the path is a directory, or its directory cannot be created.
+    """
+    path = Path(out if out.endswith(".npz") else out + ".npz")
+    if path.is_dir():
+        raise ConfigError("is a directory, expected a data file name", Location(str(path)))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the data file's directory: {exc.strerror}",
+                          Location(str(path))) from None
+    try:
+        with tempfile.NamedTemporaryFile(prefix=f".{path.name}.", dir=path.parent):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"cannot write in the data file's directory: {exc.strerror}",
+                          Location(str(path))) from None
+    return path
 
 
 def _run_fit(args: argparse.Namespace) -> int:

@@ -29,27 +29,45 @@ import numpy as np
 
 from cabletree.errors import ConfigError
 
-__all__ = ["LogContents", "RunLog", "atomic_write_text", "read_log"]
+__all__ = ["LogContents", "RunLog", "atomic_write_bytes", "atomic_write_text", "read_log"]
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)  # read once: the process's file-creation mask, for the files written here
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that readers see either the old file or the whole new one.
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see either the old file or the whole new one
+    (a temporary file in the same directory, renamed into place; the directory is created).
 
     Args:
         path: destination.
-        text: content.
+        data: content.
+
+    Raises:
+        OSError: the directory cannot be made or written, or ``path`` is a directory.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; a plain open() would not
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically, as :func:`atomic_write_bytes`.
+
+    Args:
+        path: destination.
+        text: content.
+    """
+    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _plain(value: Any) -> Any:

@@ -67,6 +67,46 @@ def test_fit_user_errors_exit_2(tmp_path, capsys):
     assert "trajectory" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("kind", ["npy", "broken zip", "empty", "text", "directory"])
+def test_fit_names_a_file_that_is_not_an_npz_archive(tmp_path, capsys, kind):
+    path = tmp_path / "data.npz"
+    if kind == "npy":  # np.load would return a bare array for it
+        with open(path, "wb") as f:
+            np.save(f, np.zeros(3))
+    elif kind == "broken zip":
+        path.write_bytes(b"PK\x03\x04 not really a zip archive")
+    elif kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "text":  # np.load would try it as a pickle
+        path.write_text("state,phi\n0,0\n")
+    else:
+        path.mkdir()
+    assert main(["fit", str(path), "--out", str(tmp_path / "m.json")]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and str(path) in err
+    assert ("directory" if kind == "directory" else "not an .npz archive") in err
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_collect_checks_its_output_before_collecting(tmp_path, capsys, monkeypatch):
+    from cabletree import control_cli
+
+    def never(*args, **kwargs):
+        raise AssertionError("collected although the output cannot be written")
+
+    monkeypatch.setattr(control_cli, "collect", never)
+    (tmp_path / "taken.npz").mkdir()
+    (tmp_path / "file").write_text("")
+    for out, words in ((tmp_path / "taken.npz", "is a directory"),
+                       (tmp_path / "taken", "is a directory"),  # collect adds .npz
+                       (tmp_path / "file" / "d.npz", "cannot create")):
+        assert main(["collect", "--samples", "60", "--out", str(out)]) == 2
+        assert words in capsys.readouterr().err
+    assert control_cli._collect_out_path(str(tmp_path / "new" / "d")) == \
+        tmp_path / "new" / "d.npz"
+    assert (tmp_path / "new").is_dir()  # made for the file, as fit makes the model's
+
+
 class _Truth:
     def __init__(self, world):
         self.world = world
@@ -126,6 +166,8 @@ def test_collect_then_fit_on_a_fake_plant(tmp_path, capsys, monkeypatch):
     assert max(report["estimate_rms_error"].values()) < 1e-9
     loaded = np.load(data)
     assert int(loaded["valid"].sum()) == 600
+    assert report["out"] == str(data)
+    assert not [f for f in tmp_path.iterdir() if f.name.startswith(".")]  # no temporary left
     assert str(loaded["command"]).startswith("cabletree collect --cable usb_nylon")
     # Same seed, same data, bit for bit.
     again = tmp_path / "again.npz"

@@ -77,3 +77,22 @@ def test_sigkill_leaves_a_readable_partial_log(tmp_path):
     n = len(out.ticks)
     assert n >= 30 and n % 10 == 0
     assert [t["i"] for t in out.ticks] == list(range(n))
+
+
+def test_atomic_writes_replace_whole_files_with_the_umask_mode(tmp_path, monkeypatch):
+    from cabletree import runlog
+
+    current = os.umask(0)
+    os.umask(current)
+    assert current == runlog._UMASK  # read on import
+    path = tmp_path / "sub" / "f.json"
+    runlog.atomic_write_text(path, "première\n")  # the directory is made
+    assert path.read_bytes() == "première\n".encode()
+    assert path.stat().st_mode & 0o777 == 0o666 & ~current  # not mkstemp's 0600
+    monkeypatch.setattr(runlog, "_UMASK", 0o027)
+    runlog.atomic_write_bytes(path, b"\x00\x01")
+    assert path.read_bytes() == b"\x00\x01"
+    assert path.stat().st_mode & 0o777 == 0o640
+    with pytest.raises(IsADirectoryError):
+        runlog.atomic_write_bytes(tmp_path / "sub", b"x")  # a directory is never replaced
+    assert sorted(p.name for p in (tmp_path / "sub").iterdir()) == ["f.json"]  # no temporary
