@@ -23,7 +23,6 @@ import io
 import json
 import math
 import shlex
-import tempfile
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -51,7 +50,7 @@ from cabletree.control.pose import (
     phi_from_velocity,
 )
 from cabletree.errors import ConfigError, Location
-from cabletree.runlog import atomic_write_bytes
+from cabletree.runlog import atomic_write_bytes, check_writable
 from cabletree.skills.follow import DEFAULT_FIXED_GRIPPER
 from cabletree.types import CableEstimate, Pose, TactileFrame
 
@@ -616,26 +615,8 @@ def _run_collect(args: argparse.Namespace) -> int:
 
 def _collect_out_path(out: str) -> Path:
     """Where ``collect --out`` writes: the name given, with ``.npz`` added when it lacks one
-    (as NumPy names it), after checking that a file can be made there.
-
-    Raises:
-        ConfigError: the path is a directory, or its directory cannot be created.
-    """
-    path = Path(out if out.endswith(".npz") else out + ".npz")
-    if path.is_dir():
-        raise ConfigError("is a directory, expected a data file name", Location(str(path)))
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"cannot create the data file's directory: {exc.strerror}",
-                          Location(str(path))) from None
-    try:
-        with tempfile.NamedTemporaryFile(prefix=f".{path.name}.", dir=path.parent):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"cannot write in the data file's directory: {exc.strerror}",
-                          Location(str(path))) from None
-    return path
+    (as NumPy names it), checked writable (:func:`cabletree.runlog.check_writable`)."""
+    return check_writable(Path(out if out.endswith(".npz") else out + ".npz"), "data file")
 
 
 def _run_fit(args: argparse.Namespace) -> int:

@@ -27,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from cabletree.errors import ConfigError
+from cabletree.errors import ConfigError, Location
 
-__all__ = ["LogContents", "RunLog", "atomic_write_bytes", "atomic_write_text", "read_log"]
+__all__ = ["LogContents", "RunLog", "atomic_write_bytes", "atomic_write_text", "check_writable",
+           "read_log"]
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)  # read once: the process's file-creation mask, for the files written here
@@ -58,6 +59,38 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def check_writable(path: Path, what: str) -> Path:
+    """Check, before any long work, that a file can be written at ``path`` later: it is not a
+    directory, and its directory exists (it is created) and takes a new file.
+
+    Args:
+        path: the file to be written.
+        what: what the file is, for the error (e.g. "data file").
+
+    Returns:
+        ``path``.
+
+    Raises:
+        ConfigError: naming the path and what is wrong.
+    """
+    if path.is_dir():
+        raise ConfigError(f"is a directory, expected a {what} name", Location(str(path)))
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ConfigError(f"cannot write the {what} there: {ancestor} is not a directory",
+                          Location(str(path)))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(prefix=f".{path.name}.", dir=path.parent):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"cannot write the {what} there: {exc.strerror}",
+                          Location(str(path))) from None
+    return path
 
 
 def atomic_write_text(path: Path, text: str) -> None:

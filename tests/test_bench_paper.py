@@ -204,6 +204,20 @@ def test_a_bad_reference_time_exits_2_before_any_trial(bad, tmp_path, capsys):
     assert not list(out.glob("trials/*.json"))
 
 
+@pytest.mark.parametrize("where", ["directory", "under a file"])
+def test_a_report_that_cannot_be_written_exits_2_before_any_trial(where, tmp_path, capsys):
+    from cabletree.cli import main
+    out = tmp_path / "out"
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "plain").write_text("")
+    report = tmp_path / "docs" if where == "directory" else tmp_path / "plain" / "r.md"
+    assert main(["bench", "controllers", "--trials", "1", "--out", str(out), "--no-progress",
+                 "--report", str(report)]) == 2
+    err = capsys.readouterr().err
+    assert str(report) in err and "report" in err
+    assert not list(out.glob("trials/*.json"))
+
+
 def test_the_machine_reference_refuses_an_empty_episode():
     from cabletree.bench.speed import machine_reference
     with pytest.raises(ValueError, match="duration"):

@@ -99,7 +99,7 @@ def test_collect_checks_its_output_before_collecting(tmp_path, capsys, monkeypat
     (tmp_path / "file").write_text("")
     for out, words in ((tmp_path / "taken.npz", "is a directory"),
                        (tmp_path / "taken", "is a directory"),  # collect adds .npz
-                       (tmp_path / "file" / "d.npz", "cannot create")):
+                       (tmp_path / "file" / "d.npz", "is not a directory")):
         assert main(["collect", "--samples", "60", "--out", str(out)]) == 2
         assert words in capsys.readouterr().err
     assert control_cli._collect_out_path(str(tmp_path / "new" / "d")) == \

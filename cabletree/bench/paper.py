@@ -48,6 +48,7 @@ from cabletree.bench.speed import REFERENCE_S, cpu_model, machine_reference
 from cabletree.cables import PAPER_CABLES
 from cabletree.errors import ConfigError
 from cabletree.faults import load_faults
+from cabletree.runlog import atomic_write_text, check_writable
 
 __all__ = ["SUITES", "PaperSuite", "Sweep", "home_suite"]
 
@@ -210,6 +211,8 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
     reference_s = float(getattr(args, "reference_s", 0.0))
     if not (math.isfinite(reference_s) and reference_s >= 0):
         raise ConfigError(f"--reference-s must be a number of seconds >= 0, got {reference_s}")
+    if args.report:  # found now, not after the trials
+        check_writable(Path(args.report), "report")
     keys = {t.key for t in trials}
     reused = len(keys & finished_trial_keys(out))
     earlier = _earlier_runs(out)  # read before run_trials rewrites results.json
@@ -253,7 +256,7 @@ def run_suites(suites: list[PaperSuite], args: argparse.Namespace) -> dict[str, 
         for name in images:
             shutil.copy(out / name, img_dir / name)
             text = text.replace(f"]({name})", f"]({img_dir.name}/{name})")
-        dest.write_text(text)
+        atomic_write_text(dest, text)
     return {"trials": records, "aggregates": aggregates, "machine": machine, "run": run}
 
 
