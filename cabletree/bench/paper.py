@@ -280,13 +280,15 @@ def _machine_note(machine: dict[str, Any], run: dict[str, Any]) -> str:
                  f"{where} (`cabletree bench speed`'s episode, {before['reference_s']:g} s)")
     else:
         speed = "speed not measured (--reference-s 0)"
-    def count(n: int, noun: str) -> str:
-        return f"{n} {noun}" + ("" if n == 1 else "s")
-
     return (f"Machine: {machine['cpu']}, {machine['cpus']} CPUs; {speed}. This run: "
-            f"{count(run['trials_run'], 'trial')} in {run['wall_time_s']:.0f} s of wall time "
-            f"with {count(run['jobs'], run['executor'] + ' job')} ({run['trials_reused']} "
+            f"{_count(run['trials_run'], 'trial')} in {run['wall_time_s']:.0f} s of wall time "
+            f"with {_count(run['jobs'], run['executor'] + ' job')} ({run['trials_reused']} "
             f"taken from an earlier run).")
+
+
+def _count(n: int, noun: str) -> str:
+    """``n`` and the noun, plural unless ``n`` is 1."""
+    return f"{n} {noun}" + ("" if n == 1 else "s")
 
 
 def _shared_notes(trials: list[Trial]) -> list[str]:
