@@ -4,11 +4,13 @@
 exception is raised or the user presses Ctrl-C. In every case it then interrupts the tree (so
 running behaviours stop their skills), stops the skills and brings the backend to its safe
 state (arm stopped, grippers holding), and returns a :class:`RunResult` with the summary
-fields of ``cabletree run --json`` (DESIGN §10, §11).
+fields of ``cabletree run --json``.
 
-Metrics from the simulator's ground truth (``followed_fraction``, ``inserted``) are read here,
-from ``backend.truth`` when the backend has one -- never by behaviours or skills. Counts
-(regrasps, plug detected) come from :class:`~cabletree.skills.context.RunStats`.
+The runner reads no ground truth. What only the simulator knows (``followed_fraction``,
+``inserted``, where the plug ended) comes from the backend's probes
+(:meth:`~cabletree.backends.base.Backend.probes`, :mod:`cabletree.metrics`), which add it to
+the run log and the summary; a real robot has none, and then the robot's own judgement stands.
+Counts (regrasps, plug detected) come from :class:`~cabletree.skills.context.RunStats`.
 """
 
 from __future__ import annotations
@@ -17,50 +19,19 @@ import contextlib
 import math
 import signal
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import cv2
 import py_trees
 from py_trees.common import Status
 
 from cabletree.backends.base import Rate
+from cabletree.perception.threads import OPENCV_THREADS, opencv_thread_count
 from cabletree.runlog import RunLog
 from cabletree.skills.context import RobotContext
 
-__all__ = ["OPENCV_THREADS", "RunResult", "opencv_thread_count", "run_tree", "truth_metrics"]
-
-OPENCV_THREADS = 1
-"""OpenCV worker threads while a tree runs. A tactile frame is small: waking OpenCV's pool
-for it cost more than it saved (a usb_nylon follow, P, seed 0, session 22, the mean of two
-runs: 36.2 s of wall and 36.4 s of CPU time with one thread, 39.0 s and 45.1 s with the
-default two); ``bench all --trials 5 --jobs 2`` went from 1212 and 1234 s to 1151 and 1146 s
-on two cores. Results are the same bit for bit."""
-
-
-@contextlib.contextmanager
-def opencv_thread_count(threads: int | None) -> Iterator[None]:
-    """OpenCV's worker thread count inside the block (``cv2.setNumThreads``), restored on
-    leaving it, whatever happens inside.
-
-    Args:
-        threads: the count, >= 1; None leaves OpenCV's setting alone.
-
-    Raises:
-        ValueError: a count below 1 (OpenCV would read 0 as "no pool" and a negative count
-            as its default, neither of which the caller meant).
-    """
-    if threads is not None and threads < 1:
-        raise ValueError(f"opencv_threads must be >= 1 or None, got {threads}")
-    previous = cv2.getNumThreads()
-    if threads is not None:
-        cv2.setNumThreads(int(threads))
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(previous)
-
+__all__ = ["OPENCV_THREADS", "RunResult", "opencv_thread_count", "run_tree"]
 
 @dataclass
 class RunResult:
@@ -138,50 +109,27 @@ class RunResult:
         return out
 
 
-def _read(truth: Any, *names: str) -> Any:
-    """The first of ``names`` the truth object has, called if it is a method."""
-    for name in names:
-        value = getattr(truth, name, None)
-        if value is not None:
-            return value() if callable(value) else value
-    return None
-
-
-def truth_metrics(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
-    """Ground-truth metrics of a sim run: followed fraction and length, plug seated.
-
-    Reads ``backend.truth`` (sim only): ``followed_fraction()``, ``followed_length_m()`` and
-    ``plug_state().seated`` (None for a cable without a plug).
+def _probe_fields(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
+    """The backend's probes' summary fields (:meth:`~cabletree.metrics.TruthProbe.
+    result_fields`): followed fraction and length, plug seated, each None when no probe
+    knows it.
 
     Args:
-        backend: the backend (real backends have no ``truth``: all values None).
+        backend: the backend (a real one has no probes: all values None).
         cable_length_m: the cable's length, to turn an arc length into a fraction.
-
-    Returns:
-        ``{"followed_fraction", "followed_m", "inserted", "plug"}``, each None when unknown
-        (``plug``: the plug state's depth, radial offset, tilt and seated flag).
     """
-    truth = getattr(backend, "truth", None)
     out: dict[str, Any] = {"followed_fraction": None, "followed_m": None, "inserted": None,
                            "plug": None}
-    if truth is None:
-        return out
-    fraction = _read(truth, "followed_fraction")
-    length = _read(truth, "followed_length_m", "followed_arc_length_m")
-    if fraction is None and length is not None and cable_length_m:
-        fraction = float(length) / cable_length_m
-    if length is None and fraction is not None and cable_length_m:
-        length = float(fraction) * cable_length_m
-    out["followed_fraction"] = None if fraction is None else float(fraction)
-    out["followed_m"] = None if length is None else float(length)
-    plug = _read(truth, "plug_state")
-    seated = getattr(plug, "seated", None) if plug is not None else None
-    out["inserted"] = None if seated is None else bool(seated)
-    if seated is not None:
-        out["plug"] = {"depth_m": float(plug.depth_m),
-                       "radial_offset_m": float(plug.radial_offset_m),
-                       "tilt_rad": float(plug.tilt_rad), "seated": bool(seated)}
+    for probe in _probes(backend):
+        for key, value in probe.result_fields(cable_length_m).items():
+            if value is not None:
+                out[key] = value
     return out
+
+
+def _probes(backend: Any) -> Sequence[Any]:
+    probes = getattr(backend, "probes", None)
+    return tuple(probes()) if callable(probes) else ()
 
 
 def _estimate_record(est: Any) -> dict[str, Any]:
@@ -192,8 +140,8 @@ def _estimate_record(est: Any) -> dict[str, Any]:
 def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
                  t: float, brief: bool = False) -> dict[str, Any]:
     """One run-log record: what the robot sensed and commanded this tick, the tree's state,
-    and (sim only, for replay and metrics) the ground truth; ``brief``: the time, the tree's
-    state and the TCP pose only."""
+    and what the backend's probes add (the simulator's ground truth, for replay and metrics);
+    ``brief``: the time, the tree's state and the TCP pose only."""
     backend = context.backend
     tip = tree.tip()
     record: dict[str, Any] = {"t": t, "status": tree.root.status.value,
@@ -220,16 +168,8 @@ def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
     stats = context.stats
     record["regrasps"] = stats.regrasps
     record["emergency_regrasps"] = stats.emergency_regrasps
-    truth = getattr(backend, "truth", None)
-    if truth is not None:
-        st = truth.cable_state()
-        record["truth"] = {"y": st.y, "theta": st.theta, "alpha": st.alpha,
-                           "followed_m": truth.followed_length_m(), "held": truth.held()}
-        plug = _read(truth, "plug_state")
-        if plug is not None:
-            record["truth"]["plug"] = {"depth_m": plug.depth_m,
-                                       "radial_offset_m": plug.radial_offset_m,
-                                       "tilt_rad": plug.tilt_rad}
+    for probe in _probes(backend):
+        record.update(probe.tick_record())
     return record
 
 
@@ -345,7 +285,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
 def _make_safe(tree: py_trees.trees.BehaviourTree, context: RobotContext) -> list[str]:
     """Interrupt the tree, stop the skills, stop the robot; every step tried, faults listed."""
     problems: list[str] = []
-    assert context.backend is not None
+    backend = context.require_backend()
 
     def interrupt() -> None:
         if tree.root.status == Status.RUNNING:
@@ -354,7 +294,7 @@ def _make_safe(tree: py_trees.trees.BehaviourTree, context: RobotContext) -> lis
     for what, action in (("interrupting the tree", interrupt),
                          ("stopping the skills", context.stop_all),
                          ("shutting the tree down", tree.shutdown),
-                         ("bringing the robot to a safe stop", context.backend.safe_stop)):
+                         ("bringing the robot to a safe stop", backend.safe_stop)):
         try:
             action()
         except Exception as exc:  # the robot must still be made safe
@@ -366,7 +306,7 @@ def _summary(context: RobotContext, status: str, ticks: int, sim_time_s: float,
              wall_time_s: float, tree_name: str) -> RunResult:
     config, stats = context.config, context.stats
     cable = config.cable
-    truth = truth_metrics(context.backend, cable.length_m if cable is not None else None)
+    truth = _probe_fields(context.backend, cable.length_m if cable is not None else None)
     distance = truth["followed_m"]
     if distance is None and stats.follow_distance_m > 0:
         distance = stats.follow_distance_m

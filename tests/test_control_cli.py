@@ -118,10 +118,22 @@ class _Truth:
         return CableState(float(w.cable[0]), float(w.cable[1]), w.alpha())
 
 
+class _TruthProbe:
+    def __init__(self, truth):
+        self.truth = truth
+
+    def tick_record(self):
+        st = self.truth.cable_state()
+        return {"truth": {"y": st.y, "theta": st.theta, "alpha": st.alpha}}
+
+
 def _fake_backend(spec, seed):
-    from test_control_follow import FakeBackend, World
+    from test_skills_collect import FakeBackend, World
 
     class Resettable(FakeBackend):
+        def probes(self):
+            return (_TruthProbe(self.truth),)
+
         def reset(self, seed):
             rng = np.random.default_rng(seed)
             fresh = World(rng.uniform(-0.002, 0.002), rng.uniform(-0.2, 0.2))
@@ -141,7 +153,7 @@ class _Perception:
         pass
 
     def estimate(self, frame):
-        from test_control_follow import estimator
+        from test_skills_collect import estimator
 
         return estimator(self.backend.world)(frame)
 
@@ -151,7 +163,7 @@ def test_collect_then_fit_on_a_fake_plant(tmp_path, capsys, monkeypatch):
 
     real_collect = control_cli.collect
 
-    def fake_collect(cable, settings, command, progress):
+    def fake_collect(cable, settings, command, progress, **_):
         return real_collect(cable, settings, command, progress,
                             backend_factory=_fake_backend, perception_factory=_Perception)
 
@@ -213,8 +225,8 @@ def test_fit_reports_the_same_fit_on_the_true_state_but_models_the_estimates(tmp
 def test_collect_runs_with_the_runners_opencv_thread_count_and_restores_it():
     import cv2
 
-    from cabletree.control_cli import CollectSettings, collect
-    from cabletree.runner import OPENCV_THREADS
+    from cabletree.perception.threads import OPENCV_THREADS
+    from cabletree.skills.collect import CollectSettings, collect
 
     seen: set[int] = set()
 

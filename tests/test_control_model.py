@@ -244,8 +244,8 @@ def test_each_shipped_model_is_what_fit_makes_of_its_shipped_data(name, window, 
     import hashlib
     import shlex
 
+    from cabletree.control.identification import fit_data_file
     from cabletree.control.model import default_model_path
-    from cabletree.control_cli import fit_data_file
 
     data_dir = default_model_path().parent
     shipped = CableModel.load(data_dir / name)

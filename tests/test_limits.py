@@ -9,12 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cabletree.backends.base import (
+from cabletree.backends.base import Arm, Gripper
+from cabletree.backends.envelope import (
     FORCE_BACKOFF_M_S_PER_N,
     MAX_FORCE_BACKOFF_M_S,
-    Arm,
     ArmLimits,
-    Gripper,
     GripperLimits,
     limit_twist,
 )

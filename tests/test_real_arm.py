@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from cabletree.backends.base import MAX_FORCE_BACKOFF_M_S, ArmLimits
+from cabletree.backends.envelope import MAX_FORCE_BACKOFF_M_S, ArmLimits
 from cabletree.backends.real.arm import URArm
 from cabletree.errors import HardwareError, SafetyError
 from cabletree.types import Pose

@@ -211,7 +211,7 @@ def test_headphone_cable_has_a_plug_with_housing_and_pin():
 
 
 def test_run_metrics_report_where_the_plug_ended():
-    from cabletree.runner import truth_metrics
+    from cabletree.metrics import truth_metrics
 
     with SimBackend("headphone", seed=0, tactile=False, randomise=False) as s:
         plug = s.truth.plug_state()

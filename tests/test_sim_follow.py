@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sim_scripted import open_loop_follow, regrasp
 
 from cabletree.backends.pybullet import SimBackend
-from cabletree.backends.pybullet.scripted import open_loop_follow, regrasp
 
 
 def test_followed_fraction_is_the_arc_length_that_passed_the_grip():

@@ -260,14 +260,11 @@ class Wait(RobotBehaviour):
 
     def initialise(self) -> None:
         """Note the start time."""
-        backend = self.require_context().backend
-        assert backend is not None
-        self._clock = backend.clock
-        self._until = self._clock.now() + self.params["duration_s"]
+        self._until = self.require_context().now() + self.params["duration_s"]
 
     def update(self) -> Status:
         """Done once the time has come."""
-        left = self._until - self._clock.now()
+        left = self._until - self.require_context().now()
         self.feedback_message = f"{max(left, 0.0):.2f} s left"
         return Status.SUCCESS if left <= 1e-12 else Status.RUNNING
 

@@ -121,7 +121,8 @@ class PaperSuite:
         values = getattr(args, self.sweep.dest, None) if self.sweep and args else None
         if not values:
             return [dict(c) for c in self.conditions]
-        assert self.sweep is not None
+        if self.sweep is None:
+            raise ValueError(f"suite {self.name!r} sweeps no variable; it takes no values")
         return [{**c, self.sweep.key: v} for c in self.conditions for v in dict.fromkeys(values)]
 
     def trials(self, n: int, args: argparse.Namespace | None = None) -> list[Trial]:

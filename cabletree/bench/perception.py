@@ -368,7 +368,8 @@ def _sim_follows(args: argparse.Namespace) -> dict:
     from cabletree.skills.context import RobotContext, RunConfig, SkillStatus
 
     base = PRESETS["headphone"]
-    assert base.plug is not None
+    if base.plug is None:
+        raise RuntimeError("the headphone preset has no plug")
     spec = replace(base, name="headphone_short", length_m=args.sim_follow_length_m)
     errors: list[float] = []
     false = missed = not_reached = 0

@@ -247,7 +247,9 @@ def fit_linear_model(
                 sets[part].append(d)
                 if part:
                     raw = _derivatives(x, u, idx, dt_s, "central", window)
-                    assert raw is not None
+                    if raw is None:
+                        raise RuntimeError("central differences failed where the smoothed "
+                                           "derivative did not")
                     raw_val.append(raw)
     if not sets[False] or not sets[True]:
         raise ConfigError("not enough consecutive valid samples to fit and validate a model")

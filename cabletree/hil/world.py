@@ -415,7 +415,7 @@ class HilWorld:
 
     def report(self) -> dict[str, Any]:
         """Counters at the devices, the real-time figures and the simulator's truth."""
-        from cabletree.runner import truth_metrics
+        from cabletree.metrics import truth_metrics
 
         cable = self.sim.cable
         truth = truth_metrics(self.sim, cable.length_m)

@@ -145,6 +145,27 @@ class RobotContext:
         self.stats = RunStats()
         self._skills: dict[str, Any] = {}
 
+    def require_backend(self) -> Backend:
+        """The backend, for a skill that needs one.
+
+        Raises:
+            UnknownNameError: this context has none (a tree only shown or checked).
+        """
+        if self.backend is None:
+            raise UnknownNameError("skills need a backend; this context has none")
+        return self.backend
+
+    def now(self) -> float:
+        """The robot's time (the backend clock: sim time in the simulator, wall time on
+        hardware), seconds.
+
+        Raises:
+            UnknownNameError: this context has no backend.
+        """
+        if self.backend is None:
+            raise UnknownNameError("the robot's clock needs a backend; this context has none")
+        return self.backend.clock.now()
+
     def has_skill(self, name: str) -> bool:
         """Whether a skill of that name is registered."""
         _import_skill_modules()
@@ -172,6 +193,17 @@ class RobotContext:
                 raise UnknownNameError(f"skill '{name}' needs a backend; this context has none")
             self._skills[name] = SKILL_FACTORIES[name](self)
         return self._skills[name]
+
+    def add_skill(self, name: str, skill: Any) -> None:
+        """Use ``skill`` as this run's instance of ``name`` (e.g. a tactile reader with its
+        own perception); it must be added before anything creates the skill.
+
+        Raises:
+            ValueError: the skill already exists in this run.
+        """
+        if name in self._skills:
+            raise ValueError(f"skill '{name}' already exists in this run")
+        self._skills[name] = skill
 
     def messages(self) -> dict[str, str]:
         """Each created skill's last non-empty ``message``, by skill name."""

@@ -163,8 +163,7 @@ class FollowSkill:
     """
 
     def __init__(self, context: RobotContext, grip: GripConfig | None = None):
-        backend = context.backend
-        assert backend is not None
+        backend = context.require_backend()
         self.context = context
         self.backend = backend
         self.reader: TactileReader = context.skill("tactile.moving")
@@ -200,6 +199,8 @@ class FollowSkill:
         closed again after it: the housing's start lay at the pads' leading edge then."""
         self.max_pull_n = 0.0
         """The largest tool force against the slide (from each follow's starting level), N."""
+        self.at_bound = False
+        """Whether the last step found the TCP at the workspace bound (and held it there)."""
 
     # ------------------------------------------------------------------ protocol
 
@@ -246,6 +247,26 @@ class FollowSkill:
         self._snag = None
         self._active = True
         self.message = f"following with {name} at {self.speed_m_s:g} m/s"
+
+    def use_controller(self, controller: PoseController, name: str,
+                       theta_lowpass_s: float = 0.0) -> None:
+        """Follow with this pose controller from the next :meth:`start` on (e.g. the P +
+        noise controller that collects model data), instead of one made from a name.
+
+        Args:
+            controller: the pose controller.
+            name: its name; :meth:`start` keeps it while the controller asked for (or the
+                run's, :attr:`RunConfig.controller`) has this name.
+            theta_lowpass_s: the low-pass on theta's estimate for the pose state.
+        """
+        self.controller = controller
+        self.controller_name = name
+        self._theta_filter = LowPass(theta_lowpass_s)
+
+    @property
+    def estimate(self) -> CableEstimate | None:
+        """The latest estimate as following uses it (an offset off the pad made invalid)."""
+        return self._latest
 
     def new_grasp(self) -> None:
         """Forget everything tied to the previous grasp (called by regrasps)."""
@@ -346,7 +367,8 @@ class FollowSkill:
         self._grip_cycle(now)
         stats = self.context.stats
         bound = self.reach_m() if self.end_within_reach() else self.max_travel_m
-        if tcp.x - self.fixed_pose.x >= bound:
+        self.at_bound = tcp.x - self.fixed_pose.x >= bound
+        if self.at_bound:
             arm.stop()
             regrasp = self.context.existing("regrasp")
             if regrasp is not None and regrasp.stuck:
@@ -355,7 +377,9 @@ class FollowSkill:
                 return SkillStatus.FAILURE
             self.message = "at the workspace bound"
         else:
-            assert self.controller is not None
+            if self.controller is None:
+                raise RuntimeError("follow: stepped without a pose controller (start() makes "
+                                   "one)")
             twist = self.controller.command(self.state, self.speed_m_s)
             arm.set_tcp_velocity(twist, 2.0 * self.period_s)
             stats.follow_time_s += max(now - self._last_t, 0.0)
@@ -402,7 +426,8 @@ class FollowSkill:
         fingers open past the housing, slide on :data:`SNAG_SLIDE_M` with them open, then
         close them again (on the housing)."""
         cable = self.context.config.cable
-        assert cable is not None and cable.plug is not None
+        if cable is None or cable.plug is None:
+            raise RuntimeError("follow: a snag is only handled on a cable with a plug")
         gripper = self.backend.moving_gripper
         arm = self.backend.arm
         stats = self.context.stats

@@ -34,8 +34,7 @@ class GripperSkill:
     def __init__(self, context: RobotContext, which: str):
         if which not in GRIPPERS:
             raise ValueError(f"gripper must be one of {GRIPPERS}, got {which!r}")
-        backend = context.backend
-        assert backend is not None
+        backend = context.require_backend()
         self.gripper: Gripper = (backend.moving_gripper if which == "moving"
                                  else backend.fixed_gripper)
         self.clock = backend.clock

@@ -30,8 +30,7 @@ class MotionSkill:
     """
 
     def __init__(self, context: RobotContext):
-        backend = context.backend
-        assert backend is not None
+        backend = context.require_backend()
         self.backend = backend
         self.arm = backend.arm
         self.clock = backend.clock

@@ -174,7 +174,6 @@ class PlugSkill:
         self.context = context
         self.reader: TactileReader = context.skill("tactile.moving")
         self.seat_advance_m = seat_advance_m
-        self.false_detections = 0
         self.felt_by = ""
         """What felt the plug: ``"imprint"`` (the tactile detector, confirmed by the
         opening), ``"opening"`` (the fingers held open by the housing) or ``"snag"`` (the
@@ -234,7 +233,6 @@ class PlugSkill:
                 self._detected_at_m = slid
                 self.felt_by = "imprint"
             else:
-                self.false_detections += 1
                 self.reader.plug.reset()
         if self._detected_at_m is None and self._snag_confirms():
             # the housing met the fingers' leading edge, they let it in and closed on it:
@@ -305,8 +303,7 @@ class AlignSkill:
 
     def __init__(self, context: RobotContext, turn_height_m: float = 0.02,
                  max_rounds: int = 3):
-        backend = context.backend
-        assert backend is not None
+        backend = context.require_backend()
         self.context = context
         self.backend = backend
         self.reader: TactileReader = context.skill("tactile.moving")
@@ -514,8 +511,7 @@ class InsertSkill:
     judged by its depth like any other stop."""
 
     def __init__(self, context: RobotContext):
-        backend = context.backend
-        assert backend is not None
+        backend = context.require_backend()
         self.context = context
         self.backend = backend
         self.reader: TactileReader = context.skill("tactile.moving")
@@ -637,6 +633,13 @@ class InsertSkill:
     def _descended(self) -> float:
         return self._z0 - self.backend.arm.tcp_pose().z
 
+    def _seat_depth(self) -> float:
+        """How far down the last push stopped near the seat (set with the stop that began a
+        lift to push again)."""
+        if self._seat_descended is None:
+            raise RuntimeError("insert: no stop near the seat has been recorded")
+        return self._seat_descended
+
     def _stopped(self, descended: float, why: str) -> SkillStatus:
         """The push met resistance: seated if deep enough, jammed otherwise."""
         self.stop()
@@ -687,8 +690,7 @@ class InsertSkill:
             if slip is not None:
                 # the bore holds the pin while the fingers slide up the housing: seated
                 self.stop()
-                assert self._seat_descended is not None
-                self.message = (f"seated: pushed {self._seat_descended * 1e3:.1f} mm down, "
+                self.message = (f"seated: pushed {self._seat_depth() * 1e3:.1f} mm down, "
                                 f"the housing stopped it ({self._seat_why}); lifted to push "
                                 f"again, the plug stayed in the bore ({slip})")
                 return SkillStatus.SUCCESS
@@ -697,8 +699,7 @@ class InsertSkill:
                 self._begin_push(keep_free_pose=True)
                 # going down again the bore's friction on the pin turns round, which changes
                 # the load on the gel: the seat tests resume near the last stop
-                assert self._seat_descended is not None
-                self._resume_at = self._seat_descended - self.RESEAT_MATCH_M
+                self._resume_at = self._seat_depth() - self.RESEAT_MATCH_M
                 self.reader.poll()  # a frame taken while lifting is not a baseline
                 return SkillStatus.RUNNING
             arm.set_tcp_velocity([0.0, 0.0, SLOW_M_S, 0.0, 0.0, 0.0], 2 * self.period_s)
@@ -820,8 +821,7 @@ class InsertSkill:
         dy, dtheta = est.y - y0, est.theta - theta0
         if abs(dy) <= self.SLIP_Y_M and abs(dtheta) <= self.SLIP_RAD:
             return None
-        assert self._seat_descended is not None  # set with the stop that began the lift
-        rise = self._seat_descended - self._descended()
+        rise = self._seat_depth() - self._descended()
         return (f"the plug moved {dy * 1e3:+.2f} mm, {math.degrees(dtheta):+.1f} deg in the grip "
                 f"as the TCP rose {rise * 1e3:.2f} mm")
 

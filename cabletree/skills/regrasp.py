@@ -166,8 +166,7 @@ class RegraspSkill:
     """
 
     def __init__(self, context: RobotContext, config: RegraspConfig | None = None):
-        backend = context.backend
-        assert backend is not None
+        backend = context.require_backend()
         self.context = context
         self.backend = backend
         self.config = config or RegraspConfig()

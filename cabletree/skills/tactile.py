@@ -70,11 +70,15 @@ class TactileReader:
     Args:
         sensor: the tactile sensor.
         calibration: its calibration (default: :func:`calibration_for`).
+        pipeline: the perception to use instead (anything with ``estimate(frame)`` and
+            ``reset()``; ``calibration`` is then not used).
     """
 
-    def __init__(self, sensor: TactileSensor, calibration: Calibration | None = None):
+    def __init__(self, sensor: TactileSensor, calibration: Calibration | None = None,
+                 pipeline: Any = None):
         self.sensor = sensor
-        self.pipeline = TactilePipeline(calibration or calibration_for(sensor))
+        self.pipeline = pipeline if pipeline is not None else \
+            TactilePipeline(calibration or calibration_for(sensor))
         self.plug = PlugDetector()
         self.latest = CableEstimate()
         self.latest_seq: int | None = None
@@ -110,10 +114,10 @@ class TactileReader:
 
 def _reader(which: str) -> Any:
     def factory(context: RobotContext) -> TactileReader:
-        assert context.backend is not None
-        sensors = context.backend.sensors
+        backend = context.require_backend()
+        sensors = backend.sensors
         if which not in sensors:
-            raise BackendError(f"the {context.backend.name} backend has no '{which}' tactile "
+            raise BackendError(f"the {backend.name} backend has no '{which}' tactile "
                                f"sensor (has: {', '.join(sensors) or 'none'})")
         return TactileReader(sensors[which])
 

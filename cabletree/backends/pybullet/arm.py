@@ -101,7 +101,6 @@ class SimArm(Arm):
         self._goal = np.zeros(6)
         self._accel = limits.max_linear_accel_m_s2
         self._until = -math.inf
-        self._motors_stale = True
         self._rotated = True
         self.reset()
 
@@ -113,7 +112,6 @@ class SimArm(Arm):
         self._last_twist = np.zeros(6)
         self._last_time = -math.inf
         self._last_until = -math.inf
-        self._motors_stale = True
         self._steady = True
         self._at_rest = True
         self._noise = np.zeros(3)
@@ -173,7 +171,6 @@ class SimArm(Arm):
         p.setJointMotorControlArray(self.body.body, list(MovingGripperBody.ARM_JOINTS),
                                     p.VELOCITY_CONTROL, targetVelocities=vel, forces=forces,
                                     physicsClientId=self.client)
-        self._motors_stale = False
         if np.any(twist[3:]) or self._rotated:
             self.body.servo.update_orientation(self.body.tcp_state()[1])
             self._rotated = bool(np.any(twist[3:]))

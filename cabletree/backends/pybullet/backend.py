@@ -8,9 +8,8 @@ the scene from scratch, so the same seed gives a bit-identical run.
 
 The fixed gripper grips by a weld (``gripper.py``): opening it releases the cable, closing it
 takes whatever cable lies between its fingers within 6 mm beyond its pad along x. To feed the
-cable to it for a regrasp, bring the moving TCP to x <= 0.025 m (pads edge to edge,
-:data:`~cabletree.backends.pybullet.scripted.FEED_TCP_X_M`): the cable leaving the moving pads
-then lies in the fixed jaws.
+cable to it for a regrasp, bring the moving TCP to x <= 0.025 m (pads edge to edge): the cable
+leaving the moving pads then lies in the fixed jaws.
 
 Random initial configuration (seeded): the cable's natural shape (rest curvature of random
 magnitude, direction and twist rate along the cable, plus per-node noise), the cable's offset
@@ -56,6 +55,7 @@ from cabletree.backends.pybullet.world import PhysicsOptions, World
 from cabletree.cables import CableSpec, load_cable
 from cabletree.errors import BackendError
 from cabletree.faults import SimFaults
+from cabletree.metrics import TruthProbe
 from cabletree.types import PadContact, Pose, SensorGeometry
 
 __all__ = [
@@ -217,6 +217,10 @@ class SimBackend(Backend):
         def contact() -> PadContact:
             return self._truth.pad_contact(name)
         return contact
+
+    def probes(self) -> tuple[TruthProbe, ...]:
+        """The ground truth, offered to a run's log and summary (:mod:`cabletree.metrics`)."""
+        return (TruthProbe(self._truth),)
 
     def landmarks(self) -> Mapping[str, Pose]:
         """Calibrated poses: ``"fixed_gripper"`` (pad centre) and ``"jack"`` (bore top)."""

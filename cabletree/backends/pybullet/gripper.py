@@ -375,7 +375,8 @@ class FixedGripperBody:
     def _anchor(self) -> np.ndarray:
         """World position of the weld's anchor: where the cable was taken, pushed toward the
         jaws' plane as far as the present opening forces it."""
-        assert self._weld_local is not None
+        if self._weld_local is None:
+            raise RuntimeError(f"{self.name} gripper: no weld to anchor")
         local = self._weld_local.copy()
         reach = max(self.width_now_m / 2.0 - self.rope.radius_m, 0.0)
         local[2] = min(max(local[2], -reach), reach)
@@ -482,10 +483,14 @@ class SimGripper(Gripper):
         self._now = now
         self._pending: deque[tuple[float, float, float]] = deque()
 
+    def _clock_now(self) -> float:
+        if self._now is None:
+            raise RuntimeError(f"gripper '{self.name}': a command lag needs the clock's now()")
+        return self._now()
+
     def _send_width(self, width_m: float, current_ma: float) -> None:
         if self.lag_s > 0:
-            assert self._now is not None
-            self._pending.append((self._now() + self.lag_s, width_m, current_ma))
+            self._pending.append((self._clock_now() + self.lag_s, width_m, current_ma))
             return
         self._deliver(width_m, current_ma)
 
@@ -499,8 +504,7 @@ class SimGripper(Gripper):
         """Hand lagged commands that are due to the servo (called every physics step)."""
         if not self._pending:
             return
-        assert self._now is not None
-        now = self._now()
+        now = self._clock_now()
         while self._pending and self._pending[0][0] <= now:
             _, width, current = self._pending.popleft()
             self._deliver(width, current)

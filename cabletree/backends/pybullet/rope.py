@@ -294,7 +294,6 @@ class Rope:
         """The joint angles of the cable's natural shape, one per joint (the bends at node k
         are joints ``pitch_joints[k]`` and ``yaw_joints[k]``)."""
         a = np.asarray(angles, float).reshape(self.n_joints)
-        self.rest_angles = a.copy()
         self._rest_list = a.tolist()
 
     def apply_springs(self) -> None:

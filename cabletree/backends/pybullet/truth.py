@@ -284,11 +284,6 @@ class GroundTruth:
         centre = self.scene.moving_body.tcp_state()[0]
         return float(np.dot(np.asarray(start) - centre, axis))
 
-    def insertion_depth_m(self) -> float:
-        """Pin tip depth below the jack's top face (0 without a plug)."""
-        st = self.plug_state()
-        return 0.0 if st is None else st.depth_m
-
     # ---------------------------------------------------------------- model soundness
 
     def chain_stretch(self) -> float:

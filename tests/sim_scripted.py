@@ -1,4 +1,4 @@
-"""Scripted episodes on the sim for tests and benchmarks: the open-loop follower.
+"""Scripted episodes on the sim for tests: the open-loop follower, with ground truth.
 
 The open-loop follower of the paper's baseline: a constant +x TCP velocity with a fixed grip,
 no feedback, and (optionally) a regular regrasp at the end of the 0.45 m workspace: the cable

@@ -1,8 +1,9 @@
-"""The following loop (``follow_stroke``) on a small kinematic fake of the backend contract.
+"""Model-data strokes (``cabletree.skills.collect.follow_stroke``: the following skill with a
+given pose controller) on a small kinematic fake of the backend contract.
 
 The fake plant: the TCP moves as commanded; the cable's offset y and angle theta in the grip
 follow a known linear law in phi (the pulling direction relative to alpha, alpha computed from
-the TCP position and y as a robot does). The loop must log frames at the tactile rate, send
+the TCP position and y as a robot does). A stroke must log frames at the tactile rate, send
 grip commands at the grip rate, stop at the travel bound or when the cable is about to fall,
 and its log must let the fitter recover the known law.
 """
@@ -22,11 +23,11 @@ from cabletree.backends.base import (
     SafetyLimits,
     TactileSensor,
 )
-from cabletree.control.conditions import FallCheck, FallLimits
-from cabletree.control.grip import GripController
 from cabletree.control.model import fit_linear_model
 from cabletree.control.pose import LQRController, OpenLoopController, PController
-from cabletree.control_cli import StrokeSettings, follow_stroke
+from cabletree.skills.collect import follow_stroke
+from cabletree.skills.context import RobotContext, RunConfig
+from cabletree.skills.tactile import TactileReader
 from cabletree.types import CableEstimate, Pose, SensorGeometry, TactileFrame
 
 A2 = np.array([[-0.5, 0.004], [-4.0, -1.0]])  # rows y, theta; columns y, theta
@@ -148,28 +149,45 @@ def estimator(world, noise=0.0, seed=0):
     return estimate
 
 
+class _Perception:
+    """Perception that reads the fake plant (anything with ``estimate`` and ``reset``)."""
+
+    def __init__(self, world, noise=0.0, seed=0):
+        self.estimate = estimator(world, noise, seed)
+
+    def reset(self):
+        pass
+
+
+def stroke(world, controller, name="p", max_travel_m=0.45, stop_on_fall=True):
+    backend = FakeBackend(world)
+    context = RobotContext(backend, RunConfig(controller=name))
+    context.add_skill("tactile.moving",
+                      TactileReader(backend.sensors["moving"], pipeline=_Perception(world)))
+    context.skill("follow").use_controller(controller, name)
+    return follow_stroke(context, max_travel_m=max_travel_m, stop_on_fall=stop_on_fall)
+
+
 def test_stroke_ends_at_the_travel_bound_and_logs_at_the_frame_rate():
     world = World()
-    backend = FakeBackend(world)
-    settings = StrokeSettings(max_travel_m=0.1)
-    res = follow_stroke(backend, estimator(world), OpenLoopController(), GripController(),
-                        settings)
+    res = stroke(world, OpenLoopController(), "open-loop", max_travel_m=0.1)
     assert res.reason == "travel"
-    assert res.travel_m == pytest.approx(0.1, abs=0.002)
-    assert res.duration_s == pytest.approx(0.1 / 0.025, rel=0.05)
+    # the bound is along +x from the fixed gripper (at x = 0); the TCP starts at 0.04 m
+    assert res.travel_m == pytest.approx(0.06, abs=0.002)
+    assert res.duration_s == pytest.approx(0.06 / 0.025, rel=0.05)
     assert len(res.stamp_s) == pytest.approx(res.duration_s * 30, abs=2)
-    assert len(res.phi) == len(res.state) == len(res.valid)
+    assert len(res.phi) == len(res.state) == len(res.valid) == len(res.probes)
     # Open loop pulls along +x: phi = -alpha at every frame.
     alpha = np.array(res.state)[:, 2]
     np.testing.assert_allclose(np.array(res.phi[1:-1]), -alpha[1:-1], atol=2e-3)
     times = np.array([t for t, _ in world.width_commands])
     assert np.median(np.diff(times)) == pytest.approx(1 / 60, abs=2e-3)
+    assert np.all(world.v == 0.0)  # stopped at the end
 
 
 def test_about_to_fall_stops_the_stroke():
-    world = World(y0=0.0052, theta0=0.3)  # beyond the 5 mm limit at the start
-    res = follow_stroke(FakeBackend(world), estimator(world), OpenLoopController(),
-                        GripController(), StrokeSettings(), FallCheck(FallLimits()))
+    world = World(y0=0.0052, theta0=0.3)  # beyond the 4 mm limit at the start
+    res = stroke(world, PController(2.0, 0.0))
     assert res.reason.startswith("about to fall: |y|")
     assert res.travel_m < 0.01
     assert len(res.phi) == len(res.state)
@@ -179,9 +197,8 @@ def test_collected_strokes_let_the_fit_recover_the_law():
     states, phis, trajs = [], [], []
     for i, (y0, th0) in enumerate([(0.002, 0.2), (-0.002, -0.1), (0.0, 0.25), (0.001, -0.2)]):
         world = World(y0, th0)
-        res = follow_stroke(FakeBackend(world), estimator(world),
-                            PController(2.0, 0.01, seed=i), GripController(),
-                            StrokeSettings(max_travel_m=0.2))
+        res = stroke(world, PController(2.0, 0.01, seed=i), max_travel_m=0.24)
+        assert res.reason == "travel"
         states += res.state
         phis += res.phi
         trajs += [i] * len(res.state)
@@ -195,8 +212,6 @@ def test_collected_strokes_let_the_fit_recover_the_law():
 
 def test_lqr_on_the_fitted_law_keeps_the_cable_centred():
     world = World(0.003, 0.25)
-    ctl = LQRController([[60.0, 1.0, -0.5]])
-    res = follow_stroke(FakeBackend(world), estimator(world), ctl, GripController(),
-                        StrokeSettings(max_travel_m=0.2), FallCheck())
+    res = stroke(world, LQRController([[60.0, 1.0, -0.5]]), "lqr", max_travel_m=0.24)
     assert res.reason == "travel"
     assert abs(res.state[-1][0]) < 0.001 and abs(res.state[-1][1]) < 0.05
