@@ -1,4 +1,7 @@
-"""``cabletree hardware unlock | reboot``: an operator's recovery commands for the real robot.
+"""``cabletree hardware check | unlock | reboot``: the operator's commands for the real robot.
+
+``check`` reaches every part of a hardware file, moves nothing, and reports one line (or one
+JSON entry) per part (:mod:`cabletree.backends.real.health`): run it before the arm moves.
 
 Nothing in a run resets a fault by itself: Universal Robots forbid resetting a protective stop
 automatically, and a servo that latched a hardware error has dropped its torque for a reason.
@@ -8,11 +11,15 @@ Once the cause is found and removed, the operator runs one of these, then the ta
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 from cabletree.errors import ConfigError, HardwareError
 
 __all__ = ["add_parser", "unlock_protective_stop"]
+
+CHECK_FAILED = 2
+"""``hardware check``'s exit status when a check fails (as for any user-level error)."""
 
 UNLOCK_ANSWER = "protective stop releasing"
 """The dashboard server's answer (lower case) when it accepts the unlock."""
@@ -21,10 +28,22 @@ UNLOCK_ANSWER = "protective stop releasing"
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``hardware`` and its subcommands."""
     p = subparsers.add_parser(
-        "hardware", help="operator's recovery commands for the real robot",
-        description="Recovery after a fault, run by the operator once its cause is removed. "
-        "Exit 0 when done, 2 when the robot refuses or cannot be reached.")
+        "hardware", help="check the set-up; the operator's recovery commands for the robot",
+        description="A check of the whole set-up before the arm moves, and the recovery after "
+        "a fault, run by the operator once its cause is removed. Exit 0 when done, 2 when a "
+        "check fails or the robot refuses or cannot be reached.")
     sub = p.add_subparsers(title="hardware commands", metavar="COMMAND")
+    c = sub.add_parser(
+        "check", help="check every part of the set-up without moving anything",
+        description="Connect to the arm, both grippers' servos and both tactile cameras, read "
+        "their state and compare it with the hardware file; check the files it names. Nothing "
+        "moves: the servos' torque and goals are left alone, no motion is sent to the arm. One "
+        "line per check (PASS/FAIL name: detail). Exit 0 when every check passes, 2 otherwise.")
+    c.add_argument("--hardware", metavar="FILE", required=True, help="hardware file")
+    c.add_argument("--json", action="store_true",
+                   help='print one JSON object: {"ok": bool, "checks": [{"name", "ok", '
+                        '"detail"}, ...]}')
+    c.set_defaults(func=_check)
     u = sub.add_parser(
         "unlock", help="unlock a protective stop and upload the control script again",
         description="Unlock the arm's protective stop through the dashboard server, close the "
@@ -79,6 +98,19 @@ def unlock_protective_stop(host: str, timeout_s: float = 5.0) -> str:
         raise HardwareError(f"UR robot at {host}: dashboard server: {exc}") from None
     finally:
         dash.disconnect()
+
+
+def _check(args: argparse.Namespace) -> int:
+    from cabletree.backends.real.health import check_hardware
+
+    checks = check_hardware(args.hardware)
+    ok = all(c.ok for c in checks)
+    if args.json:
+        print(json.dumps({"ok": ok, "checks": [c.to_json() for c in checks]}))
+    else:
+        for c in checks:
+            print(c.line())
+    return 0 if ok else CHECK_FAILED
 
 
 def _unlock(args: argparse.Namespace) -> int:

@@ -34,6 +34,16 @@ hangs: data keeps streaming but its timestamp and state stop, commands are ignor
 (a pulled cable: every connection closed, new ones refused for ``hold_s``), ``obstruct``
 (an obstacle: every moveL ends ``short_m`` before its target, as reported done; ``clear``
 removes it), ``die`` (exit at once), ``state`` (JSON snapshot incl. a log of motion commands).
+Set-up switches on the same socket: ``robot_mode`` (e.g. 3 = powered off, 5 = idle with the
+brakes on: an uploaded script does not start), ``remote_control`` (an e-series in local
+control: the dashboard says so and uploaded scripts are ignored), ``set_tool`` (a TCP offset
+or payload set on the pendant), ``hand_guide`` (the operator pushes the TCP to a pose; the arm
+gives way only in freedrive, ``teachMode``).
+
+The speed slider (RTDE inputs ``speed_slider_mask`` and ``speed_slider_fraction``, what
+ur_rtde's ``RTDEIOInterface.setSpeedSlider`` writes) scales the time of every motion and is
+reported as ``target_speed_fraction`` and ``speed_scaling``. In freedrive the program does not
+move the arm.
 
 Run as ``python -m cabletree.hil.ur --host 127.0.0.X``. It listens on loopback only, and exits by
 itself after ``--lifetime-s`` seconds or when its parent process disappears.
@@ -70,6 +80,7 @@ CMD_NONE, CMD_MOVEL, CMD_SPEEDL, CMD_SPEED_STOP, CMD_SERVO_STOP = 0, 3, 10, 15, 
 CMD_SERVOL, CMD_PROTECTIVE_STOP, CMD_STOPL, CMD_SET_WATCHDOG = 24, 31, 33, 35
 CMD_WATCHDOG, CMD_STOP_SCRIPT = 99, 255
 CMD_ZERO_FT, CMD_SET_PAYLOAD, CMD_SET_TCP, CMD_GET_TCP_OFFSET = 8, 17, 29, 40
+CMD_TEACH_MODE, CMD_END_TEACH_MODE = 18, 19
 REALTIME_CMDS = {6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71, 99}
 READY, DONE = 1, 2
 WATCHDOG_SLACK_S = 0.15
@@ -80,6 +91,10 @@ machine, which a real controller is not."""
 BIT_NORMAL, BIT_PROTECTIVE, BIT_EMERGENCY = 0, 2, 7
 SAFETY_NORMAL, SAFETY_PROTECTIVE, SAFETY_ROBOT_EMERGENCY = 1, 3, 7
 ROBOT_MODE_RUNNING = 7
+ROBOT_MODES = {-1: "NO_CONTROLLER", 0: "DISCONNECTED", 1: "CONFIRM_SAFETY", 2: "BOOTING",
+               3: "POWER_OFF", 4: "POWER_ON", 5: "IDLE", 6: "BACKDRIVE", 7: "RUNNING",
+               8: "UPDATING_FIRMWARE"}
+"""Robot modes as RTDE reports them (``robot_mode``) and the dashboard names them."""
 
 _FMT = {"DOUBLE": "d", "UINT64": "Q", "UINT32": "I", "INT32": "i", "UINT8": "B", "BOOL": "?",
         "VECTOR3D": "3d", "VECTOR6D": "6d", "VECTOR6INT32": "6i", "VECTOR6UINT32": "6I"}
@@ -188,6 +203,10 @@ class Robot:
         self.emergency = False
         self.frozen = False
         self.safety_mode_override: int | None = None
+        self.robot_mode = ROBOT_MODE_RUNNING  # powered, brakes released
+        self.remote_control = True  # e-series: the pendant's remote/local switch
+        self.teach = False  # freedrive: the operator moves the arm by hand
+        self._slider = 1.0  # the speed slider's last value set over RTDE
         self.watchdog_period_s = 0.0
         self.last_input_time = time.monotonic()
         self.log: list[dict] = []  # motion commands received, in order
@@ -216,7 +235,7 @@ class Robot:
         if name == "payload_cog":
             return tuple(self.payload[1])
         if name == "robot_mode":
-            return ROBOT_MODE_RUNNING
+            return self.robot_mode
         if name == "safety_mode":
             if self.safety_mode_override is not None:
                 return self.safety_mode_override
@@ -231,7 +250,7 @@ class Robot:
         if name == "runtime_state":
             return 2 if self.program_running else 1  # 2 = PLAYING, 1 = STOPPED
         if name == "speed_scaling" or name == "target_speed_fraction":
-            return 1.0
+            return self.speed_fraction()
         if name in self.outputs:
             return self.outputs[name]
         if name in self.inputs:
@@ -241,6 +260,19 @@ class Robot:
                 "DOUBLE": 0.0, "BOOL": False}.get(kind, 0)
 
     # -------------------------------------------------------------- program
+
+    def speed_fraction(self) -> float:
+        """The speed slider (RTDE ``speed_slider_fraction``, applied while
+        ``speed_slider_mask`` is 1), clipped to 0..1 as the controller clips it."""
+        if int(self.inputs.get("speed_slider_mask", 0)) != 1:
+            return self._slider
+        self._slider = min(1.0, max(0.0, float(self.inputs.get("speed_slider_fraction", 1.0))))
+        return self._slider
+
+    def accepts_program(self) -> bool:
+        """Whether an uploaded script starts: the arm powered with its brakes released, and
+        on an e-series in remote control (in local control it ignores external scripts)."""
+        return self.robot_mode == ROBOT_MODE_RUNNING and (self.major < 5 or self.remote_control)
 
     def start_program(self) -> None:
         with self.lock:
@@ -360,6 +392,12 @@ class Robot:
         elif cmd == CMD_PROTECTIVE_STOP:
             self.trigger_protective_stop()
             self.outputs["output_int_register_0"] = DONE
+        elif cmd in (CMD_TEACH_MODE, CMD_END_TEACH_MODE):
+            self.teach = cmd == CMD_TEACH_MODE
+            self.log.append({"cmd": "teachMode" if self.teach else "endTeachMode"})
+            if self.teach:
+                self.mode, self.twist = "idle", [0.0] * 6
+            self.outputs["output_int_register_0"] = DONE
         elif cmd == CMD_STOP_SCRIPT:
             self.log.append({"cmd": "stopScript"})
             self.stop_program("stopScript")
@@ -402,7 +440,9 @@ class Robot:
             if (not self.protective and self.force_limit_n > 0
                     and math.sqrt(sum(f * f for f in self.force[:3])) > self.force_limit_n):
                 self.trigger_protective_stop("protective stop: tool force over the limit")
-            if self.protective or self.emergency:
+            # the speed slider scales the time of every motion, as the controller's does
+            dt = dt * self.speed_fraction()
+            if self.protective or self.emergency or self.teach:
                 self.twist = [0.0] * 6
             elif self.mode == "speed":
                 self._ramp(self.speed_target, self.accel, dt)
@@ -413,7 +453,7 @@ class Robot:
             elif self.mode == "servo":
                 self.twist = [(g - p) / max(dt, 1e-6) * 0.2 for g, p in
                               zip(self.servo_target, self.pose, strict=True)]
-            elif self.mode == "move":
+            elif self.mode == "move" and dt > 0:
                 self._move_step(dt)
             elif self.mode == "idle":
                 self.twist = [0.0] * 6
@@ -454,7 +494,10 @@ class Robot:
                     "emergency": self.emergency, "time": self.sim_time, "log": list(self.log),
                     "events": list(self.events), "watchdog_period_s": self.watchdog_period_s,
                     "cycle_hz": self.cycle_hz, "packages_received": self.packages_received,
-                    "packages_sampled": self.packages_sampled}
+                    "packages_sampled": self.packages_sampled,
+                    "speed_slider": self.speed_fraction(), "teach": self.teach,
+                    "robot_mode": self.robot_mode, "remote_control": self.remote_control,
+                    "tcp_offset": list(self.tcp_offset), "payload": self.payload[0]}
 
 
 # ---------------------------------------------------------------------------- servers
@@ -551,14 +594,14 @@ class Emulator:
         if low == "polyscopeversion":
             return f"URSoftware {r.major}.{r.minor}.0.10000 (Jan 01 2024)"
         if low == "is in remote control":
-            return "true"
+            return "true" if r.remote_control else "false"
         if low == "running":
             return f"Program running: {'true' if r.program_running else 'false'}"
         if low == "stop":
             r.stop_program("dashboard stop")
             return "Stopped"
         if low == "robotmode":
-            return "Robotmode: RUNNING"
+            return "Robotmode: " + ROBOT_MODES.get(r.robot_mode, str(r.robot_mode))
         if low == "safetystatus":
             return "Safetystatus: " + ("PROTECTIVE_STOP" if r.protective else "NORMAL")
         if low == "safetymode":
@@ -598,7 +641,7 @@ class Emulator:
                 if buf:
                     text = buf.decode(errors="replace")
                     self.say(f"script received: {len(text)} chars")
-                    if "def " in text:
+                    if "def " in text and self.robot.accepts_program():
                         self.robot.start_program()
                     buf = b""
                 continue
@@ -730,6 +773,23 @@ class Emulator:
             elif op == "set_pose":
                 with r.lock:
                     r.pose = list(req["pose"])
+            elif op == "hand_guide":
+                with r.lock:  # the operator pushes the arm: only in freedrive does it give way
+                    answer = {"ok": r.teach}
+                    if r.teach:
+                        r.pose = [float(v) for v in req["pose"]]
+            elif op == "robot_mode":
+                with r.lock:
+                    r.robot_mode = int(req["mode"])
+            elif op == "remote_control":
+                with r.lock:
+                    r.remote_control = bool(req["on"])
+            elif op == "set_tool":
+                with r.lock:  # as if set on the pendant
+                    if "tcp_offset" in req:
+                        r.tcp_offset = [float(v) for v in req["tcp_offset"]]
+                    if "payload_kg" in req:
+                        r.payload = (float(req["payload_kg"]), list(r.payload[1]))
             elif op == "set_force":
                 with r.lock:
                     r.force = [float(v) for v in req["force"]]

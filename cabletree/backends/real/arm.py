@@ -71,6 +71,11 @@ SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY",
                 8: "VIOLATION", 9: "FAULT", 10: "VALIDATE_JOINT_ID", 11: "UNDEFINED_SAFETY_MODE",
                 12: "AUTOMATIC_MODE_SAFEGUARD_STOP", 13: "SYSTEM_THREE_POSITION_ENABLING_STOP"}
 _OK_SAFETY_MODES = (1, 2)
+ROBOT_MODES = {-1: "NO_CONTROLLER", 0: "DISCONNECTED", 1: "CONFIRM_SAFETY", 2: "BOOTING",
+               3: "POWER_OFF", 4: "POWER_ON", 5: "IDLE", 6: "BACKDRIVE", 7: "RUNNING",
+               8: "UPDATING_FIRMWARE"}
+"""RTDE ``robot_mode`` values by name; 7 (RUNNING) is powered with the brakes released."""
+ROBOT_MODE_RUNNING = 7
 
 ARRIVAL_TOLERANCE_M = 1e-3
 """A finished ``move_to`` farther than this from its target raises (it was stopped short)."""
@@ -330,6 +335,23 @@ class URArm(Arm):
                     raise HardwareError(f"UR robot at {self.host}: the controller reports a "
                                         f"payload of {mass} kg at {list(back_cog)}, not the "
                                         f"{payload_kg} kg at {cog} it was given")
+
+    def read_tool(self) -> tuple[tuple[float, ...], tuple[float, tuple[float, ...]] | None]:
+        """The TCP offset and the payload the controller has in force, read without setting
+        them (``cabletree hardware check`` compares them with the hardware file).
+
+        Returns:
+            ``(tcp_offset, payload)``: the offset ``[x, y, z, rx, ry, rz]`` in the flange
+            frame, and ``(mass_kg, cog_m)`` or None where the controller does not report it.
+
+        Raises:
+            HardwareError: the controller does not answer.
+        """
+        with self._io:
+            self.check()
+            offset = tuple(float(v) for v in self._guard(
+                "reading the TCP offset", lambda: self._control.getTCPOffset()))
+        return offset, self._read_payload()
 
     def _read_payload(self) -> tuple[float, tuple[float, ...]] | None:
         """The payload in force, from a short-lived receive interface; None where the
