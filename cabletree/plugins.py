@@ -81,6 +81,11 @@ class BackendOptions:
         gui: open a viewer, if the backend has one.
         hardware: the hardware configuration file, if one was given.
         sim_options: further options of a simulated backend (faults, jack clearance, ...).
+        dry_run: the real backend reads the arm and sends it no motion (grippers and sensors
+            live); :func:`~cabletree.backends.factory.open_backend` refuses it for any other
+            backend.
+        speed_fraction: the real backend sets the robot's speed slider to this (0 < F <= 1);
+            refused for any other backend, as ``dry_run``.
     """
 
     cable: Any = None
@@ -88,6 +93,8 @@ class BackendOptions:
     gui: bool = False
     hardware: str | None = None
     sim_options: dict[str, Any] = field(default_factory=dict)
+    dry_run: bool = False
+    speed_fraction: float | None = None
 
 
 @dataclass(frozen=True)

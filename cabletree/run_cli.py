@@ -74,6 +74,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         f"default: sim")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (sim)")
     p.add_argument("--hardware", metavar="FILE", help="hardware configuration (real backend)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="real backend: grippers and sensors live, the arm read but sent no "
+                        "motion (each withheld command counted in the summary, and written to "
+                        "DIR/arm_commands.jsonl with --log DIR)")
+    p.add_argument("--speed-fraction", type=float, metavar="F",
+                   help="real backend: set the robot's speed slider to F (0 < F <= 1) for a "
+                        "first run")
     p.add_argument("--record", metavar="FILE.mp4",
                    help="record a video of the scene beside both tactile images (sim)")
     faults = p.add_argument_group("sim faults and set-up")
@@ -232,6 +239,11 @@ def _run(args: argparse.Namespace, observers: Sequence[Callable[..., None]] = ()
 
     if not (args.speed > 0):
         raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    speed_fraction = getattr(args, "speed_fraction", None)
+    dry_run = bool(getattr(args, "dry_run", False))
+    if speed_fraction is not None and not (math.isfinite(speed_fraction)
+                                           and 0.0 < speed_fraction <= 1.0):
+        raise ConfigError(f"--speed-fraction must be in (0, 1], got {speed_fraction:g}")
     if not (args.max_time > 0 and math.isfinite(args.max_time)):
         raise ConfigError(f"--max-time must be a finite number of seconds > 0, got "
                           f"{args.max_time}")
@@ -256,11 +268,18 @@ def _run(args: argparse.Namespace, observers: Sequence[Callable[..., None]] = ()
 
         observers.append(StatusPrinter())
     result = None
+    withheld: list[dict[str, Any]] | None = None
+    real_options: dict[str, Any] = {}
+    if dry_run or speed_fraction is not None:
+        real_options = {"dry_run": dry_run, "speed_fraction": speed_fraction}
     try:
         with open_backend(args.backend, cable=cable, seed=args.seed, gui=args.gui,
-                          hardware=args.hardware, sim_options=sim_options) as backend:
+                          hardware=args.hardware, sim_options=sim_options,
+                          **real_options) as backend:
             context.backend = backend
             faults = getattr(backend, "faults", None)
+            if dry_run:
+                withheld = backend.arm.commands  # the dry arm's record, read after the run
             if args.record:
                 from cabletree.viz import VideoRecorder
 
@@ -288,6 +307,10 @@ def _run(args: argparse.Namespace, observers: Sequence[Callable[..., None]] = ()
     extra = finish(result) if finish is not None else {}
     out = result.to_json()
     out["backend"] = args.backend
+    if speed_fraction is not None:
+        out["speed_fraction"] = speed_fraction
+    if withheld is not None:
+        out["dry_run"] = _dry_run_summary(withheld, args.log)
     if faults is not None:
         out["faults"] = faults.to_json()  # the injected faults (sim), beyond none
     out.update(extra)
@@ -297,11 +320,29 @@ def _run(args: argparse.Namespace, observers: Sequence[Callable[..., None]] = ()
         _print_summary(result)
         if "hil" in out:
             _print_hil(out["hil"])
+        if "dry_run" in out:
+            counts = ", ".join(f"{n} {c}" for c, n in out["dry_run"]["by_command"].items())
+            print(f"  dry run: the arm was sent no motion; withheld {counts or 'nothing'}")
     if result.exception is not None:
         raise result.exception  # a user-level error (safety stop, hardware): exit 2
     if result.status == "interrupted":
         return 128 + (result.exit_signal or 2)
     return {"success": 0}.get(result.status, 1)
+
+
+def _dry_run_summary(withheld: list[dict[str, Any]], log_dir: str | None) -> dict[str, Any]:
+    """The withheld arm commands counted by kind; written out one JSON line each with --log."""
+    from collections import Counter
+    from pathlib import Path
+
+    summary: dict[str, Any] = {"withheld_commands": len(withheld),
+                               "by_command": dict(Counter(c["cmd"] for c in withheld))}
+    if log_dir:
+        path = Path(log_dir) / "arm_commands.jsonl"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("".join(json.dumps(c) + "\n" for c in withheld))
+        summary["file"] = str(path)
+    return summary
 
 
 def _sim_options(args: argparse.Namespace) -> dict[str, Any]:

@@ -50,7 +50,10 @@ def open_real(options: BackendOptions) -> Backend:
     if not options.hardware:
         raise BackendError("the real backend needs a hardware file (--hardware FILE)")
     open_real_backend = _attribute("cabletree.backends.real", "open_real_backend", "real")
-    return open_real_backend(options.hardware)
+    if not (options.dry_run or options.speed_fraction is not None):
+        return open_real_backend(options.hardware)
+    return open_real_backend(options.hardware, dry_run=options.dry_run,
+                             speed_fraction=options.speed_fraction)
 
 
 def backend_names() -> list[str]:
@@ -63,7 +66,8 @@ def backend_names() -> list[str]:
 
 def open_backend(kind: str, cable: Any = None, seed: int = 0, gui: bool = False,
                  hardware: str | None = None,
-                 sim_options: dict[str, Any] | None = None) -> Backend:
+                 sim_options: dict[str, Any] | None = None, dry_run: bool = False,
+                 speed_fraction: float | None = None) -> Backend:
     """Create a backend, ready to use (call ``close()`` or use it as a context manager).
 
     Args:
@@ -74,6 +78,8 @@ def open_backend(kind: str, cable: Any = None, seed: int = 0, gui: bool = False,
         gui: open the PyBullet GUI (sim only).
         hardware: the hardware configuration file (real only; required there).
         sim_options: further keyword options of ``SimBackend`` (faults, jack clearance, ...).
+        dry_run: real only: read the arm, send it no motion (grippers and sensors live).
+        speed_fraction: real only: the robot's speed slider for the run (0 < F <= 1).
 
     Returns:
         The backend, reset with ``seed``.
@@ -89,8 +95,13 @@ def open_backend(kind: str, cable: Any = None, seed: int = 0, gui: bool = False,
     if not isinstance(kind, str) or not kind:
         raise UnknownNameError(f"unknown backend {kind!r} (known: {', '.join(backend_names())})")
     entry = find_kind("backends", kind, "backend")
+    if (dry_run or speed_fraction is not None) and kind != "real":
+        # a backend that did not know them would move its arm at full speed
+        raise BackendError(f"--dry-run and --speed-fraction are for the real backend, not "
+                           f"'{kind}'")
     options = BackendOptions(cable=cable, seed=seed, gui=gui, hardware=hardware,
-                             sim_options=dict(sim_options or {}))
+                             sim_options=dict(sim_options or {}), dry_run=dry_run,
+                             speed_fraction=speed_fraction)
     backend = entry.load()(options)
     if not isinstance(backend, Backend):
         raise BackendError(f"backend '{kind}' ({entry.origin}) returned "

@@ -46,11 +46,15 @@ __all__ = [
 ]
 
 
-def open_real_backend(hardware_file: str) -> RealBackend:
+def open_real_backend(hardware_file: str, dry_run: bool = False,
+                      speed_fraction: float | None = None) -> RealBackend:
     """Validate a hardware file and connect to the robot it describes.
 
     Args:
         hardware_file: path of the hardware YAML file.
+        dry_run: read the arm, send it no motion (:class:`~cabletree.backends.real.dry.DryArm`);
+            grippers and sensors live.
+        speed_fraction: set the robot's speed slider to this at connect (0 < F <= 1).
 
     Returns:
         The connected backend (use it as a context manager).
@@ -60,4 +64,4 @@ def open_real_backend(hardware_file: str) -> RealBackend:
         HardwareError: the robot (named by its host) or another part is unreachable; bounded
             by ``arm.connect_timeout_s`` per connection step.
     """
-    return RealBackend.from_file(hardware_file)
+    return RealBackend.from_file(hardware_file, dry_run=dry_run, speed_fraction=speed_fraction)

@@ -54,7 +54,7 @@ from cabletree.backends.base import Arm, ArmLimits
 from cabletree.errors import HardwareError, SafetyError
 from cabletree.types import Pose
 
-__all__ = ["RECEIVE_VARIABLES", "ControllerVersion", "URArm", "probe_ur"]
+__all__ = ["RECEIVE_VARIABLES", "ControllerVersion", "URArm", "probe_ur", "set_speed_slider"]
 
 RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT = 30004, 29999, 30003
 
@@ -194,6 +194,61 @@ def probe_ur(host: str, timeout_s: float = 2.0) -> ControllerVersion:
             raise HardwareError(f"UR robot at {host}: the RTDE interface (port {RTDE_PORT}) did "
                                 f"not answer a version request within {timeout_s:g} s") from None
     return ControllerVersion(*struct.unpack(">IIII", body[:16]))
+
+
+def set_speed_slider(host: str, fraction: float, timeout_s: float = 2.0) -> float:
+    """Set the robot's speed slider (ur_rtde's ``RTDEIOInterface.setSpeedSlider``) and read
+    it back from the controller's ``target_speed_fraction``.
+
+    The slider scales every motion the controller executes, whoever commands it: a first run
+    on a new set-up goes at a fraction of the speeds the tree asks for.
+
+    Args:
+        host: controller address.
+        fraction: 0 < fraction <= 1.
+        timeout_s: bound on the controller showing the new value.
+
+    Returns:
+        The fraction the controller reports.
+
+    Raises:
+        ValueError: ``fraction`` outside (0, 1].
+        HardwareError: unreachable, or the controller does not take the value.
+    """
+    if not (math.isfinite(fraction) and 0.0 < fraction <= 1.0):
+        raise ValueError(f"the speed slider takes a fraction in (0, 1], got {fraction}")
+    import rtde_io
+    import rtde_receive
+
+    probe_ur(host, min(timeout_s, 2.0))
+    try:
+        io = rtde_io.RTDEIOInterface(host)
+    except RuntimeError as exc:
+        raise HardwareError(f"UR robot at {host}: RTDE IO interface: {exc}") from None
+    try:
+        if not io.setSpeedSlider(float(fraction)):
+            raise HardwareError(f"UR robot at {host}: the controller refused the speed slider "
+                                f"{fraction:g}")
+    finally:
+        with contextlib.suppress(RuntimeError):
+            io.disconnect()
+    try:
+        r = rtde_receive.RTDEReceiveInterface(host, -1.0, ["timestamp", "target_speed_fraction"])
+    except RuntimeError as exc:
+        raise HardwareError(f"UR robot at {host}: RTDE receive interface: {exc}") from None
+    try:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            got = float(r.getTargetSpeedFraction())
+            if abs(got - fraction) < 1e-3:
+                return got
+            if time.monotonic() > deadline:
+                raise HardwareError(f"UR robot at {host}: the speed slider reads {got:g}, not "
+                                    f"the {fraction:g} it was set to")
+            time.sleep(0.01)
+    finally:
+        with contextlib.suppress(RuntimeError):
+            r.disconnect()
 
 
 class URArm(Arm):

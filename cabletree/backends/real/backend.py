@@ -9,11 +9,12 @@ every kind's factory has.
 from __future__ import annotations
 
 import copy
+import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from cabletree.backends.base import (
     Arm,
@@ -24,7 +25,7 @@ from cabletree.backends.base import (
     GripperLimits,
     TactileSensor,
 )
-from cabletree.backends.real.arm import URArm
+from cabletree.backends.real.arm import URArm, set_speed_slider
 from cabletree.backends.real.clock import WallClock
 from cabletree.backends.real.config import (
     ArmConfig,
@@ -37,6 +38,7 @@ from cabletree.backends.real.config import (
     parse_gripper,
     parse_sensor,
 )
+from cabletree.backends.real.dry import DryArm
 from cabletree.backends.real.gripper import DynamixelGripper
 from cabletree.backends.real.tactile import GelSightCamera
 from cabletree.errors import BackendError, CabletreeError, ConfigError, Location
@@ -180,9 +182,16 @@ class RealBackend(Backend):
 
     Args:
         config: a validated hardware configuration.
+        dry_run: the arm is a :class:`~cabletree.backends.real.dry.DryArm`: the robot's state
+            is read, no motion is sent (each command recorded in ``arm.commands`` and written
+            to ``dry_run_sink``); grippers and sensors are live.
+        speed_fraction: set the robot's speed slider to this at connect (0 < F <= 1).
+        dry_run_sink: where a dry arm writes its withheld commands (one JSON line each).
 
     Raises:
-        ConfigError: a plugin kind's factory cannot be imported.
+        ConfigError: a plugin kind's factory cannot be imported, or ``dry_run`` or
+            ``speed_fraction`` with an arm of a plugin's kind, or ``speed_fraction`` outside
+            (0, 1].
         BackendError: a plugin kind's factory fails or makes something other than the
             contract's device (the kind and its origin named).
         HardwareError: a part cannot be reached or configured.
@@ -191,9 +200,19 @@ class RealBackend(Backend):
 
     name = "real"
 
-    def __init__(self, config: HardwareConfig):
+    def __init__(self, config: HardwareConfig, dry_run: bool = False,
+                 speed_fraction: float | None = None, dry_run_sink: IO[str] | None = None):
         super().__init__(config.limits)
         self.config = config
+        self.dry_run = bool(dry_run)
+        self.speed_fraction: float | None = None
+        """The speed slider the controller reported after it was set, or None."""
+        if (dry_run or speed_fraction is not None) and isinstance(config.arm, PluginDevice):
+            raise ConfigError(f"--dry-run and --speed-fraction drive a UR arm; the arm here is "
+                              f"the {config.arm.label}", config.arm.where, "arm.kind")
+        if speed_fraction is not None and not (math.isfinite(speed_fraction)
+                                               and 0.0 < speed_fraction <= 1.0):
+            raise ConfigError(f"--speed-fraction must be in (0, 1], got {speed_fraction:g}")
         self._clock = WallClock()
         self._closed = False
         self._arm: Arm | None = None
@@ -208,8 +227,15 @@ class RealBackend(Backend):
             arm = config.arm
             if isinstance(arm, PluginDevice):
                 self._arm = _build(arm, factories[id(arm)], Arm, config.limits.arm, base_dir)
+            elif dry_run:
+                self._arm = DryArm(arm.host, arm.frequency_hz, limits=config.limits.arm,
+                                   now=self._clock.now, connect_timeout_s=arm.connect_timeout_s,
+                                   stale_data_s=arm.stale_data_s, sink=dry_run_sink)
             else:
                 self._arm = _ur_arm(arm, config.limits.arm, self._clock.now)
+            if speed_fraction is not None:
+                self.speed_fraction = set_speed_slider(arm.host, speed_fraction,
+                                                       arm.connect_timeout_s)
             keepalive = getattr(self._arm, "keepalive", None)
             if callable(keepalive):
                 self._clock.keepalive = keepalive
@@ -230,11 +256,12 @@ class RealBackend(Backend):
             raise
 
     @classmethod
-    def from_file(cls, path: str | Path) -> RealBackend:
+    def from_file(cls, path: str | Path, **options: Any) -> RealBackend:
         """Load, validate and connect from a hardware configuration file.
 
         Args:
             path: the YAML file.
+            **options: ``dry_run``, ``speed_fraction``, ``dry_run_sink`` (as the constructor).
 
         Returns:
             The connected backend.
@@ -243,7 +270,7 @@ class RealBackend(Backend):
             ConfigError: the file is invalid (file, line and field named).
             HardwareError: a part cannot be reached.
         """
-        return cls(load_hardware(path))
+        return cls(load_hardware(path), **options)
 
     @property
     def arm(self) -> Arm:
