@@ -21,7 +21,7 @@ __all__ = ["build_parser", "main"]
 
 COMMAND_MODULES: tuple[str, ...] = ("cabletree.run_cli", "cabletree.control_cli", "cabletree.bench",
                                      "cabletree.viz", "cabletree.hardware_cli",
-                                     "cabletree.hil_cli")
+                                     "cabletree.calibrate_cli", "cabletree.hil_cli")
 """Modules that add subcommands, in the order ``--help`` lists them."""
 
 

@@ -391,6 +391,27 @@ class URArm(Arm):
                                         f"payload of {mass} kg at {list(back_cog)}, not the "
                                         f"{payload_kg} kg at {cog} it was given")
 
+    def teach_mode(self) -> None:
+        """Freedrive (ur_rtde ``teachMode``): the operator moves the arm by hand; nothing is
+        commanded until :meth:`end_teach_mode`.
+
+        Raises:
+            HardwareError, SafetyError: as :meth:`check`, or the controller refused.
+        """
+        with self._io:
+            self.check()
+            if self._speed_until is not None:
+                self._stop_speed()
+            if not self._guard("teachMode", lambda: self._control.teachMode()):
+                raise HardwareError(f"UR robot at {self.host}: the controller refused freedrive")
+
+    def end_teach_mode(self) -> None:
+        """Leave freedrive (ur_rtde ``endTeachMode``); the arm holds where it was left."""
+        with self._io:
+            if self._closed or self._control is None or not self._link_ok:
+                return
+            self._guard("endTeachMode", lambda: self._control.endTeachMode())
+
     def read_tool(self) -> tuple[tuple[float, ...], tuple[float, tuple[float, ...]] | None]:
         """The TCP offset and the payload the controller has in force, read without setting
         them (``cabletree hardware check`` compares them with the hardware file).
