@@ -37,6 +37,8 @@ SETTLE_S = 0.25
 SETTLE_TIMEOUT_S = 10.0
 TICKS_PER_TURN = 4096
 TACTILE_PRESSES = 8
+LANDMARK_SETTLE_S = 0.1
+"""Wait after the operator's Enter before the pose is read (a dozen RTDE packages)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -436,6 +438,7 @@ def _landmark(args: argparse.Namespace) -> int:
         try:
             _ask(f"freedrive on: guide the TCP to the {args.name.replace('_', ' ')} by hand, "
                  "then press Enter to record its pose")
+            time.sleep(LANDMARK_SETTLE_S)  # the pose of data streamed after the Enter
             pose = arm.tcp_pose()
         finally:
             arm.end_teach_mode()

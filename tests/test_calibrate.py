@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -281,6 +282,7 @@ def test_calibrate_landmark_records_the_hand_guided_pose(tmp_path, emulator):
     try:
         op.wait_for("freedrive on")
         assert emulator.request("hand_guide", pose=jack)["ok"] is True
+        time.sleep(0.3)  # the operator lets go, then presses Enter
         op.answer()
         status, out, err = op.finish()
     finally:
