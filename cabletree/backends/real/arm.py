@@ -54,7 +54,7 @@ from cabletree.backends.base import Arm, ArmLimits
 from cabletree.errors import HardwareError, SafetyError
 from cabletree.types import Pose
 
-__all__ = ["RECEIVE_VARIABLES", "ControllerVersion", "URArm", "probe_ur"]
+__all__ = ["RECEIVE_VARIABLES", "ControllerVersion", "URArm", "probe_ur", "set_speed_slider"]
 
 RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT = 30004, 29999, 30003
 
@@ -71,6 +71,11 @@ SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY",
                 8: "VIOLATION", 9: "FAULT", 10: "VALIDATE_JOINT_ID", 11: "UNDEFINED_SAFETY_MODE",
                 12: "AUTOMATIC_MODE_SAFEGUARD_STOP", 13: "SYSTEM_THREE_POSITION_ENABLING_STOP"}
 _OK_SAFETY_MODES = (1, 2)
+ROBOT_MODES = {-1: "NO_CONTROLLER", 0: "DISCONNECTED", 1: "CONFIRM_SAFETY", 2: "BOOTING",
+               3: "POWER_OFF", 4: "POWER_ON", 5: "IDLE", 6: "BACKDRIVE", 7: "RUNNING",
+               8: "UPDATING_FIRMWARE"}
+"""RTDE ``robot_mode`` values by name; 7 (RUNNING) is powered with the brakes released."""
+ROBOT_MODE_RUNNING = 7
 
 ARRIVAL_TOLERANCE_M = 1e-3
 """A finished ``move_to`` farther than this from its target raises (it was stopped short)."""
@@ -189,6 +194,61 @@ def probe_ur(host: str, timeout_s: float = 2.0) -> ControllerVersion:
             raise HardwareError(f"UR robot at {host}: the RTDE interface (port {RTDE_PORT}) did "
                                 f"not answer a version request within {timeout_s:g} s") from None
     return ControllerVersion(*struct.unpack(">IIII", body[:16]))
+
+
+def set_speed_slider(host: str, fraction: float, timeout_s: float = 2.0) -> float:
+    """Set the robot's speed slider (ur_rtde's ``RTDEIOInterface.setSpeedSlider``) and read
+    it back from the controller's ``target_speed_fraction``.
+
+    The slider scales every motion the controller executes, whoever commands it: a first run
+    on a new set-up goes at a fraction of the speeds the tree asks for.
+
+    Args:
+        host: controller address.
+        fraction: 0 < fraction <= 1.
+        timeout_s: bound on the controller showing the new value.
+
+    Returns:
+        The fraction the controller reports.
+
+    Raises:
+        ValueError: ``fraction`` outside (0, 1].
+        HardwareError: unreachable, or the controller does not take the value.
+    """
+    if not (math.isfinite(fraction) and 0.0 < fraction <= 1.0):
+        raise ValueError(f"the speed slider takes a fraction in (0, 1], got {fraction}")
+    import rtde_io
+    import rtde_receive
+
+    probe_ur(host, min(timeout_s, 2.0))
+    try:
+        io = rtde_io.RTDEIOInterface(host)
+    except RuntimeError as exc:
+        raise HardwareError(f"UR robot at {host}: RTDE IO interface: {exc}") from None
+    try:
+        if not io.setSpeedSlider(float(fraction)):
+            raise HardwareError(f"UR robot at {host}: the controller refused the speed slider "
+                                f"{fraction:g}")
+    finally:
+        with contextlib.suppress(RuntimeError):
+            io.disconnect()
+    try:
+        r = rtde_receive.RTDEReceiveInterface(host, -1.0, ["timestamp", "target_speed_fraction"])
+    except RuntimeError as exc:
+        raise HardwareError(f"UR robot at {host}: RTDE receive interface: {exc}") from None
+    try:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            got = float(r.getTargetSpeedFraction())
+            if abs(got - fraction) < 1e-3:
+                return got
+            if time.monotonic() > deadline:
+                raise HardwareError(f"UR robot at {host}: the speed slider reads {got:g}, not "
+                                    f"the {fraction:g} it was set to")
+            time.sleep(0.01)
+    finally:
+        with contextlib.suppress(RuntimeError):
+            r.disconnect()
 
 
 class URArm(Arm):
@@ -330,6 +390,44 @@ class URArm(Arm):
                     raise HardwareError(f"UR robot at {self.host}: the controller reports a "
                                         f"payload of {mass} kg at {list(back_cog)}, not the "
                                         f"{payload_kg} kg at {cog} it was given")
+
+    def teach_mode(self) -> None:
+        """Freedrive (ur_rtde ``teachMode``): the operator moves the arm by hand; nothing is
+        commanded until :meth:`end_teach_mode`.
+
+        Raises:
+            HardwareError, SafetyError: as :meth:`check`, or the controller refused.
+        """
+        with self._io:
+            self.check()
+            if self._speed_until is not None:
+                self._stop_speed()
+            if not self._guard("teachMode", lambda: self._control.teachMode()):
+                raise HardwareError(f"UR robot at {self.host}: the controller refused freedrive")
+
+    def end_teach_mode(self) -> None:
+        """Leave freedrive (ur_rtde ``endTeachMode``); the arm holds where it was left."""
+        with self._io:
+            if self._closed or self._control is None or not self._link_ok:
+                return
+            self._guard("endTeachMode", lambda: self._control.endTeachMode())
+
+    def read_tool(self) -> tuple[tuple[float, ...], tuple[float, tuple[float, ...]] | None]:
+        """The TCP offset and the payload the controller has in force, read without setting
+        them (``cabletree hardware check`` compares them with the hardware file).
+
+        Returns:
+            ``(tcp_offset, payload)``: the offset ``[x, y, z, rx, ry, rz]`` in the flange
+            frame, and ``(mass_kg, cog_m)`` or None where the controller does not report it.
+
+        Raises:
+            HardwareError: the controller does not answer.
+        """
+        with self._io:
+            self.check()
+            offset = tuple(float(v) for v in self._guard(
+                "reading the TCP offset", lambda: self._control.getTCPOffset()))
+        return offset, self._read_payload()
 
     def _read_payload(self) -> tuple[float, tuple[float, ...]] | None:
         """The payload in force, from a short-lived receive interface; None where the
