@@ -118,7 +118,7 @@ TRUE_ZERO, TRUE_M_PER_TICK = 120.0, 2.5e-5
 
 
 def test_fit_gripper_recovers_the_line():
-    from cabletree.calibrate_cli import fit_gripper
+    from cabletree.cli.calibrate import fit_gripper
 
     widths = [0.01, 0.02, 0.04]
     ticks = [TRUE_ZERO + w / TRUE_M_PER_TICK for w in widths]

@@ -89,7 +89,7 @@ def test_fit_names_a_file_that_is_not_an_npz_archive(tmp_path, capsys, kind):
 
 
 def test_collect_checks_its_output_before_collecting(tmp_path, capsys, monkeypatch):
-    from cabletree import control_cli
+    from cabletree.cli import model as control_cli
 
     def never(*args, **kwargs):
         raise AssertionError("collected although the output cannot be written")
@@ -159,7 +159,7 @@ class _Perception:
 
 
 def test_collect_then_fit_on_a_fake_plant(tmp_path, capsys, monkeypatch):
-    from cabletree import control_cli
+    from cabletree.cli import model as control_cli
 
     real_collect = control_cli.collect
 

@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "cabletree"
 
 FOUNDATION = ("cabletree", "cabletree.types", "cabletree.errors", "cabletree.config",
               "cabletree.cables", "cabletree.faults", "cabletree.signals", "cabletree.runlog",
-              "cabletree.plugins", "cabletree.metrics")
+              "cabletree.plugins", "cabletree.metrics", "cabletree.config_edit")
 """Shared by every layer; imports nothing above it."""
 
 LAYERS: dict[str, tuple[str, ...]] = {
@@ -30,10 +30,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "skills": ("cabletree.skills",),
     "behaviours": ("cabletree.behaviours",),
     "trees": ("cabletree.trees", "cabletree.tree_loader", "cabletree.runner"),
-    "programs": ("cabletree.cli", "cabletree.run_cli", "cabletree.control_cli",
-                 "cabletree.hardware_cli", "cabletree.hil_cli", "cabletree.bench",
-                 "cabletree.hil", "cabletree.viz", "cabletree.testing", "cabletree.conformance",
-                 "cabletree.__main__"),
+    "programs": ("cabletree.cli", "cabletree.bench", "cabletree.hil", "cabletree.viz",
+                 "cabletree.testing", "cabletree.conformance"),
 }
 
 ALLOWED: dict[str, set[str]] = {
@@ -69,7 +67,9 @@ def layer_of(module: str) -> str:
     best, length = "", -1
     for layer, prefixes in LAYERS.items():
         for prefix in prefixes:
-            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > length:
+            # the package root is a layer's member by itself, not the prefix of every module
+            below = prefix != "cabletree" and module.startswith(prefix + ".")
+            if (module == prefix or below) and len(prefix) > length:
                 best, length = layer, len(prefix)
     if not best:
         raise AssertionError(f"{module} belongs to no layer: add it to docs/architecture.md "

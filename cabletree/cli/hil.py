@@ -37,7 +37,7 @@ STATUS_PERIOD_S = 0.25
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``hil``."""
-    from cabletree.run_cli import add_jack_arguments, add_run_arguments
+    from cabletree.cli.run import add_jack_arguments, add_run_arguments
 
     p = subparsers.add_parser(
         "hil", help="run a task tree on the real backend against a simulated robot",
@@ -148,8 +148,8 @@ def _start_world(directory: str, host: str, args: argparse.Namespace,
 
 def _hil(args: argparse.Namespace) -> int:
     from cabletree.cables import load_cable
+    from cabletree.cli.run import _run
     from cabletree.hil.world import find_free_host
-    from cabletree.run_cli import _run
 
     load_cable(args.cable)  # a bad cable is a user error before anything starts
     options = _options(args)
@@ -212,6 +212,6 @@ def _hil(args: argparse.Namespace) -> int:
 
 
 def _fault_fields() -> list[str]:
-    from cabletree.run_cli import FAULT_FLAGS
+    from cabletree.cli.run import FAULT_FLAGS
 
     return [field for _, field, _, _ in FAULT_FLAGS]
