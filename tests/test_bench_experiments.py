@@ -112,7 +112,7 @@ def test_aggregate_report_and_plots(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("groups", [1, 4])
 def test_metrics_legend_covers_no_tick_label_nor_bar(groups):
-    # session 24's single-group insertion plot had its legend over the y axis's "1.2"
+    # a single-group insertion plot could put its legend over the y axis's "1.2"
     import matplotlib.pyplot as plt
 
     rows = [{"controller": "lqr", "cable": f"c{i}", "speed_m_s": 0.025,

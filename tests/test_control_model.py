@@ -264,7 +264,7 @@ def test_each_shipped_model_is_what_fit_makes_of_its_shipped_data(name, window, 
 
 
 def test_the_excited_model_meets_the_fit_bar_on_its_split():
-    """#6's bar on the fit: validation R^2 >= 0.7 for y and theta, a stable closed loop (the
+    """The bar on the fit: validation R^2 >= 0.7 for y and theta, a stable closed loop (the
     follow half of the bar is measured with ``cabletree run``, README)."""
     from cabletree.control.model import default_model_path
 

@@ -18,7 +18,7 @@ A variant is a JSON object with any of:
   ``--at`` behaviour);
 - ``"restart": true``: begin the ``--at`` behaviour again with its (updated) parameters.
 
-Example (session 25: the plug's reseat lift, on one insertion trial)::
+Example (the plug's reseat lift, on one insertion trial)::
 
     python tools/branch_trial.py trees/headphone_insertion.yaml --seed 2105928161 \\
         --jack-clearance 1e-4 --jack-error 5e-4 --at InsertPlug \\

@@ -84,7 +84,7 @@ def run_trial(condition: dict[str, Any], seed: int,
 
 FALSE_PLUG_M = 0.005
 """A plug detection with the housing's start still further ahead of the pad centre than this
-is false (issue #5's bound)."""
+is false."""
 
 
 class PlugWatch:

@@ -439,8 +439,8 @@ class InsertSkill:
     """Push the pin into the bore, stopping when the gel feels it stop (module docstring).
 
     The push goes straight down: a pin in the bore is guided by it. (Turning about the
-    estimated tip while pushing was tried and removed: every error of the turn, and of the
-    estimated tip, became a sideways push of the pin against the bore's wall.) The push runs
+    estimated tip while pushing would make every error of the turn, and of the estimated tip,
+    a sideways push of the pin against the bore's wall.) The push runs
     :data:`OVERTRAVEL_M` past the planned depth: the pin's tip is only known to within the
     plug detector's lag along the cable (~2 mm), and the seat is recognised by feel (the
     housing on the jack's top: the load on the gel changes, or the arm stalls) rather than by

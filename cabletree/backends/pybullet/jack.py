@@ -16,7 +16,7 @@ breaking distance, not yet touching), and 134 while the pin settles, half of the
 speculative; each is solved through the cable's whole chain. The push costs ~3 s of wall
 time per simulated second against ~0.7 for a follow, and the five insertion trials take a
 quarter of ``bench all``'s worker time. Three cheaper variants, measured with ``bench
-insertion --trials 20`` (session 21), each roughly halved that cost and lost seats: only
+insertion --trials 20``, each roughly halved that cost and lost seats: only
 touching contacts in the solver (``contactProcessingThreshold`` 0: 13 of 20; 5e-5 m: 16 of 19
 when it was stopped) and 12 boxes a ring (14 of 18 when stopped), against 18 of 20. The lost
 trials ended with the pin off the bore's axis or short of the seat, one with the plug out.

@@ -16,8 +16,8 @@ turned the cable in the pads by up to 74 deg within 0.5 s. Stiff cables (bending
 >= ``RopeOptions.twist_min_stiffness_nm2``; of the presets, hdmi_rubber) therefore get a third
 revolute joint about the segment's axis at every ``twist_every``-th node, a lumped torsion
 spring ``GJ / (twist_every * segment)`` with ``GJ = torsion_ratio * EI``. The lighter chains
-stay rigid in torsion: with the same joints they went unstable (session 12: usb_rubber while
-settling, usb_nylon as the fixed gripper let go), and their dangling part is too light to
+stay rigid in torsion: with the same joints they go unstable (usb_rubber while
+settling, usb_nylon as the fixed gripper lets go), and their dangling part is too light to
 carry a roll torque that matters.
 
 Bending: a spring torque ``-k (q - q_rest) - c dq`` on every bending joint with
@@ -26,7 +26,7 @@ Bending: a spring torque ``-k (q - q_rest) - c dq`` on every bending joint with
 (:meth:`Rope.apply_springs`, registered with the world's pre-step hooks). PyBullet's explicit
 ``PD_CONTROL`` motor computes the same law bit for bit, but its server-side loop cost 0.14 ms
 a step on the 48 joints (half of ``stepSimulation`` in a still scene), against 0.065 ms for
-the read, the arithmetic and the write from Python (measured, session 7).
+the read, the arithmetic and the write from Python (measured).
 ``q_rest`` carries the cable's natural (plastic) curvature:
 seeded random curvature and twist of the rest shape is what makes an open-loop slide lose the
 cable. The capsules' rotational inertia is scaled up (x ``inertia_scale``) so the explicit
@@ -412,7 +412,7 @@ class Rope:
         self.link_frames()  # a new step's frames drop the previous step's spline
         if self._spline is None:
             # both sensors and the truth's samples of one step share the spline: building
-            # it was half of a tactile frame's contact query (0.5 ms, measured session 7)
+            # unshared it is half of a tactile frame's contact query (0.5 ms, measured)
             pts, s, radius = self.centreline()
             self._spline = (PchipInterpolator(s, pts, axis=0), s, radius)
         spline, s, radius = self._spline

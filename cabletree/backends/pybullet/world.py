@@ -39,10 +39,10 @@ class PhysicsOptions:
 
     Args:
         time_step_s: physics step.
-        solver_iterations: constraint solver iterations per step. Measured on the bench
-            (session 15): 15 instead of 20 runs the scripted following episode 10-20 %
-            faster, but ``bench all`` then lost one open-loop-with-regrasps, one P and one
-            insertion trial (the grip holds with a little less normal force), so 20 stays.
+        solver_iterations: constraint solver iterations per step. Measured on the bench:
+            15 instead of 20 runs the scripted following episode 10-20 % faster, but
+            ``bench all`` then loses one open-loop-with-regrasps, one P and one insertion
+            trial (the grip holds with a little less normal force), so the default is 20.
         gravity_m_s2: gravity along -z.
 
     Raises:
