@@ -32,19 +32,10 @@ trees:
         - subtree: align_and_insert
           ports: {jack_pose: "{jack_pose}", inserted: "{inserted}"}
         # Seated, the pin goes where the fingers hold the housing: where the alignment left
-        # the TCP off the bore's axis, the squeezed plug presses the pin into the bore's wall
-        # (traced on bench insertion: 15 mm in, 0.45-0.70 mm off the axis on 5 of 20 trials,
-        # judged not seated). Eased, the plug shifts in the grip until the bore centres the
-        # pin. 150 mA was chosen on those trials (cabletree bench insertion, 20 trials: 14
-        # seated without the ease, 16 at 75 mA, 19 at 150 mA; 10 more, not used to choose
-        # it: 8): at 100 mA and below the housing slid up in the eased grip, leaving the pin
-        # 2-4 mm short of the seat, and at 50 mA one plug toppled out under the cable's weight.
-        # The ease is ramped: the push leaves the housing pressed 0.6-0.8 mm into the jack's
-        # top, and eased at once (800 -> 150 mA in one command) two plugs sprang 2 mm up in
-        # the grip, 13.5 and 13.9 mm deep, short of the seat (seeds 1014190122, 76048053);
-        # ramped over 1 s, both rose only to the top (15.2, 15.3 mm), but the demo's seed 0
-        # then kept its pin 0.54 mm off the bore's axis, where the quicker ease had let it
-        # centre. Over 0.4 s: seed 0 seated 0.37 mm off, 1014190122 15.1 mm deep.
+        # the TCP a little off the bore's axis, the squeezed plug presses the pin into the
+        # bore's wall. Eased (ramped down to 150 mA over 0.4 s), the plug shifts in the grip
+        # until the bore centres the pin; any less current and the housing slides up in the
+        # grip. How these values were measured: docs/demo_tree.md.
         - behaviour: GraspCable
           name: ease the grip
           params: {gripper: moving, current_ma: 150.0, min_object_width_m: 0.003, ramp_s: 0.4}
