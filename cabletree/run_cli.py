@@ -114,7 +114,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from cabletree.tree_loader import load_trees
+    from cabletree.trees import load_trees
 
     problems: list[tuple[Location, str]] = []
     for path in args.trees:
@@ -136,7 +136,7 @@ def _show(args: argparse.Namespace) -> int:
     import py_trees
 
     from cabletree.behaviours.registry import RobotBehaviour
-    from cabletree.tree_loader import load_trees
+    from cabletree.trees import load_trees
 
     root = load_trees(args.tree).build(None, args.tree_name)
     if args.dot:
@@ -162,7 +162,7 @@ def _show(args: argparse.Namespace) -> int:
 def _list(args: argparse.Namespace) -> int:
     from cabletree.behaviours import registry
     from cabletree.plugins import GROUPS, kinds, loaded_plugins
-    from cabletree.tree_loader import COMPOSITES, DECORATORS
+    from cabletree.trees import COMPOSITES, DECORATORS
 
     specs = [registry.get(n) for n in registry.names()]
     groups = {g: kinds(g) for g in GROUPS if g != "behaviours"}
@@ -228,7 +228,7 @@ def _run(args: argparse.Namespace, observers: Sequence[Callable[..., None]] = ()
     from cabletree.runlog import RunLog
     from cabletree.runner import run_tree
     from cabletree.skills.context import RobotContext, RunConfig
-    from cabletree.tree_loader import load_trees
+    from cabletree.trees import load_trees
 
     if not (args.speed > 0):
         raise ConfigError(f"--speed must be > 0, got {args.speed}")

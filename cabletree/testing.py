@@ -332,7 +332,7 @@ def load_tree(tmp_path: Path) -> Iterator[Callable[..., py_trees.behaviour.Behav
     ``text_or_path`` is YAML text (written to ``tree.yaml`` in a temporary directory) or a
     path. ``files`` maps further file names to YAML text written next to it (for imports).
     """
-    from cabletree.tree_loader import load_trees
+    from cabletree.trees import load_trees
 
     def load(text_or_path: str | Path, context: RobotContext | None = None,
              name: str | None = None,

@@ -202,3 +202,12 @@ def test_constants_of_two_trees_built_in_one_process_do_not_collide(load_tree):
         """
     first, second = load_tree(text.format(x=0.1)), load_tree(text.format(x=0.2))
     assert first.get_input("jack_pose").x == 0.1 and second.get_input("jack_pose").x == 0.2
+
+
+def test_the_old_import_path_names_the_same_objects():
+    import cabletree.tree_loader
+    import cabletree.trees
+
+    assert cabletree.tree_loader.load_trees is cabletree.trees.load_trees
+    assert cabletree.tree_loader.TreeSet is cabletree.trees.TreeSet
+    assert set(cabletree.tree_loader.__all__) == set(cabletree.trees.__all__)

@@ -53,7 +53,7 @@ def run_trial(condition: dict[str, Any], seed: int,
     from cabletree.faults import SimFaults
     from cabletree.runner import run_tree
     from cabletree.skills.context import RobotContext, RunConfig
-    from cabletree.tree_loader import load_trees
+    from cabletree.trees import load_trees
 
     cable = load_cable(condition.get("cable", "usb_nylon"))
     config = RunConfig(controller=condition.get("controller", "lqr"),
