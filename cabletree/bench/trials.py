@@ -51,7 +51,7 @@ def run_trial(condition: dict[str, Any], seed: int,
     from cabletree.backends.pybullet import SimBackend
     from cabletree.cables import load_cable
     from cabletree.faults import SimFaults
-    from cabletree.runner import run_tree
+    from cabletree.trees.runner import run_tree
     from cabletree.skills.context import RobotContext, RunConfig
     from cabletree.trees import load_trees
 

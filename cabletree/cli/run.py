@@ -233,7 +233,7 @@ def _run(args: argparse.Namespace, observers: Sequence[Callable[..., None]] = ()
     from cabletree.cables import load_cable
     from cabletree.errors import ConfigError
     from cabletree.runlog import RunLog
-    from cabletree.runner import run_tree
+    from cabletree.trees.runner import run_tree
     from cabletree.skills.context import RobotContext, RunConfig
     from cabletree.trees import load_trees
 

@@ -78,7 +78,8 @@ class _Builder:
     def instance(self, tree: TreeDef, namespace: str, scope: dict[str, _Binding],
                  instance_name: str) -> py_trees.behaviour.Behaviour | None:
         """One instance of a tree in ``namespace``, its root named after the instance."""
-        assert tree.root is not None
+        if tree.root is None:
+            raise TreeError([(tree.loc, f"tree '{tree.name}' has no root")])
         root = self.node(tree.root, namespace, scope)
         if root is not None and tree.root.kind not in ("behaviour", "subtree") \
                 and tree.root.name is None:
@@ -151,7 +152,8 @@ class _Builder:
             binding = (self.resolve(value.ref, namespace, scope) if value.ref is not None
                        else _Binding(const=value.const, loc=value.loc))
             port = behaviour.port(port_name)
-            assert port is not None
+            if port is None:  # the load phase checked every port name against the registry
+                raise RuntimeError(f"behaviour {behaviour.name} has no port '{port_name}'")
             if binding.key is not None:
                 remappings[port_name] = binding.key
                 self.wiring.setdefault(binding.key, []).append(
@@ -220,5 +222,6 @@ def instantiate(trees: dict[str, TreeDef], name: str,
     builder.check_wiring()
     if builder.problems:
         raise TreeError(builder.problems)
-    assert root is not None
+    if root is None:
+        raise TreeError([(trees[name].loc, f"tree '{name}' builds to nothing")])
     return root
