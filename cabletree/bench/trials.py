@@ -41,7 +41,7 @@ def run_trial(condition: dict[str, Any], seed: int,
             ``drop_probability``, ``extra_noise_sigma``) and ``log_dir`` (keep the run log).
         seed: the trial's seed.
         observers: further run observers (``observer(tree, context, t)`` after each tick,
-            as :func:`~cabletree.runner.run_tree` takes them).
+            as :func:`~cabletree.trees.runner.run_tree` takes them).
 
     Returns:
         The ``run --json`` fields, ``trajectory`` (``[[t, x, y], ...]``), ``faults`` (the
@@ -51,9 +51,9 @@ def run_trial(condition: dict[str, Any], seed: int,
     from cabletree.backends.pybullet import SimBackend
     from cabletree.cables import load_cable
     from cabletree.faults import SimFaults
-    from cabletree.trees.runner import run_tree
     from cabletree.skills.context import RobotContext, RunConfig
     from cabletree.trees import load_trees
+    from cabletree.trees.runner import run_tree
 
     cable = load_cable(condition.get("cable", "usb_nylon"))
     config = RunConfig(controller=condition.get("controller", "lqr"),

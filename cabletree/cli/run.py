@@ -233,9 +233,9 @@ def _run(args: argparse.Namespace, observers: Sequence[Callable[..., None]] = ()
     from cabletree.cables import load_cable
     from cabletree.errors import ConfigError
     from cabletree.runlog import RunLog
-    from cabletree.trees.runner import run_tree
     from cabletree.skills.context import RobotContext, RunConfig
     from cabletree.trees import load_trees
+    from cabletree.trees.runner import run_tree
 
     if not (args.speed > 0):
         raise ConfigError(f"--speed must be > 0, got {args.speed}")

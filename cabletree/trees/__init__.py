@@ -36,7 +36,9 @@ The phases, one module each:
 - load (:mod:`~cabletree.trees.yaml_source`, with :mod:`~cabletree.trees.yaml_nodes`): files
   read and parsed into the specs of :mod:`~cabletree.trees.spec`;
 - verify (:mod:`~cabletree.trees.checks`): subtree references, cycles, sizes and ``main``;
-- instantiate (:mod:`~cabletree.trees.build`): py_trees behaviours, ports wired.
+- instantiate (:mod:`~cabletree.trees.build`): py_trees behaviours, ports wired;
+
+and the runner (:mod:`~cabletree.trees.runner`), which ticks a built tree on the robot.
 
 :func:`load_trees` runs the first two and returns a :class:`TreeSet`, whose
 :meth:`~TreeSet.build` runs the third; :func:`build_tree` runs all three.

@@ -204,7 +204,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     """Tick a tree at ``context.config.control_rate_hz`` on the backend clock until it ends.
 
     Args:
-        root: the tree, built with ``context`` (see :mod:`cabletree.tree_loader`).
+        root: the tree, built with ``context`` (see :mod:`cabletree.trees`).
         context: the robot context (with a backend).
         max_time_s: stop with status ``"timeout"`` after this much backend time (None: never).
         log: a run log receiving one record per tick and the summary. A log whose
