@@ -1,5 +1,5 @@
 cabletree: 1
-doc: Regrasps used while following a cable (DESIGN §9).
+doc: Regrasps used while following a cable.
 trees:
   emergency_regrasp:
     doc: >-
