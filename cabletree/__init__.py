@@ -3,8 +3,8 @@
 The package mirrors the system of She et al., *Cable Manipulation with a Tactile-Reactive
 Gripper* (RSS 2020): perception turns GelSight frames into cable estimates, controllers turn
 estimates into commands, skills hold controllers, py_trees behaviours wrap skills, and a backend
-(PyBullet simulation or real hardware) executes the commands. See DESIGN.md in the team's shared
-folder and README.md for the map.
+(PyBullet simulation or real hardware) executes the commands. docs/architecture.md has the layers
+and README.md the way in.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -48,7 +48,7 @@ class PlugSpec:
 
 @dataclass(frozen=True)
 class CableSpec:
-    """Physical description of a cable (DESIGN §5).
+    """Physical description of a cable (docs/reference/cables.md).
 
     Args:
         name: preset or file name.
@@ -97,7 +97,7 @@ PRESETS: dict[str, CableSpec] = {
     "usb_rubber": CableSpec("usb_rubber", 1.0, 0.0035, 0.020, 5e-4, 0.8),
     "headphone": CableSpec("headphone", 1.0, 0.0022, 0.010, 5e-5, 0.7, PlugSpec()),
 }
-"""The paper's cables; the numbers are starting estimates (DESIGN §5)."""
+"""The paper's cables; the numbers are estimates, not measurements of the paper's cables."""
 
 PAPER_CABLES = ("usb_nylon", "hdmi_rubber", "nylon_rope_thick", "nylon_rope_thin", "usb_rubber")
 """The five cables of the paper's following experiments."""

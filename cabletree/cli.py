@@ -1,4 +1,4 @@
-"""The ``cabletree`` command line (DESIGN §10).
+"""The ``cabletree`` command line (docs/reference/cli.md).
 
 Each subcommand lives with the code it drives and exposes ``add_parser(subparsers)``, which
 registers its parser and sets ``func`` (``args -> exit code``). This module lists them, parses

@@ -1,4 +1,4 @@
-"""``cabletree run | check | show | list``: task trees from the command line (DESIGN §10)."""
+"""``cabletree run | check | show | list``: task trees from the command line."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Task trees from YAML (DESIGN §9): parse, validate everything, then build py_trees trees.
+"""Task trees from YAML (docs/reference/trees.md): parse, validate, then build py_trees trees.
 
 Schema version 1::
 

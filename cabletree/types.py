@@ -1,6 +1,6 @@
 """Value types shared by every layer.
 
-Conventions (DESIGN §3): SI units; the sensor frame of a fingertip has its origin at the pad
+Conventions (docs/frames.md): SI units; the sensor frame of a fingertip has its origin at the pad
 centre, X along the pad's long axis (the nominal sliding direction), Y across the pad and Z out
 of the gel toward the cable. Images are ``H x W x 3`` uint8 with image columns along sensor X
 and image rows along sensor Y.
@@ -140,7 +140,7 @@ class TactileFrame:
 
 @dataclass(frozen=True)
 class CableEstimate:
-    """What perception reads off one tactile frame (DESIGN §7).
+    """What perception reads off one tactile frame.
 
     Args:
         y: cable centre across the pad (sensor Y), metres.

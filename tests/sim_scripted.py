@@ -29,7 +29,7 @@ class FollowResult:
     """Outcome of one scripted follow.
 
     Args:
-        followed_fraction: ground-truth followed fraction (DESIGN §11).
+        followed_fraction: ground-truth followed fraction.
         followed_m: arc length that passed through the moving gripper.
         lost: the cable fell out of the grip.
         travel_m: how far the TCP moved along x, summed over the slides.

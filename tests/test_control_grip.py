@@ -1,4 +1,4 @@
-"""Grip controller: PD on D plus the leaky-integrator target (DESIGN §8)."""
+"""Grip controller: PD on D plus the leaky-integrator target."""
 
 import itertools
 

@@ -1,4 +1,4 @@
-"""``cabletree bench SUITE``: experiments and measurements (DESIGN §10, §11).
+"""``cabletree bench SUITE``: experiments and measurements.
 
 A suite is a module (or a ``module:object``) listed in :data:`SUITES` that provides:
 

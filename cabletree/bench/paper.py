@@ -1,4 +1,4 @@
-"""The paper's experiments as benchmark suites (DESIGN §11; She et al. 2020, §V-VI).
+"""The paper's experiments as benchmark suites (She et al. 2020, §V-VI).
 
 =============  ==============================================================================
 suite          conditions (each run ``--trials`` times with seeds from its identity)

@@ -1,4 +1,4 @@
-"""Controllers: grip PD + leaky integrator, pose controllers, model fitting (DESIGN §8).
+"""Controllers: grip PD + leaky integrator, pose controllers, model fitting.
 
 Pure: state in, command out; no backend or py_trees imports.
 

@@ -1,4 +1,4 @@
-"""The learned linear cable-gripper model ``x_dot = A x + B u`` and its LQR gain (DESIGN §8).
+"""The learned linear cable-gripper model ``x_dot = A x + B u`` and its LQR gain.
 
 Fitting (:func:`fit_linear_model`): the logged states ``x = [y, theta, alpha]`` and inputs
 ``u = [phi]`` come in runs of consecutive valid samples at a fixed period ``dt``. Within each

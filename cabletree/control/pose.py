@@ -1,7 +1,7 @@
 """Cable pose controllers: open loop, P (the paper's data-collection law) and LQR.
 
 All controllers share one interface, :class:`PoseController`: ``command(state, speed_m_s)``
-takes the estimated cable state ``x = [y, theta, alpha]`` (DESIGN §3) and the following speed
+takes the estimated cable state ``x = [y, theta, alpha]`` (docs/frames.md) and the following speed
 and returns a TCP twist ``[vx, vy, vz, wx, wy, wz]`` in the world (robot base) frame, with the
 TCP kept level (vz and the angular part are zero). The emergency-regrasp baseline is open loop
 plus the "cable about to fall" condition (:mod:`cabletree.control.conditions`) in the tree.

@@ -1,4 +1,4 @@
-"""Tactile perception: uint8 GelSight frames -> CableEstimate (DESIGN §7). No backend imports.
+"""Tactile perception: uint8 GelSight frames -> CableEstimate. No backend imports.
 
 Modules, one concept each: :mod:`~cabletree.perception.calibration` (ball-press colour ->
 slope table, saved and loaded), :mod:`~cabletree.perception.depth` (free-boundary DCT Poisson

@@ -3,7 +3,7 @@
 The slopes ``(gx, gy)`` of the indentation depth are integrated in the least-squares sense: the
 depth ``d`` minimises ``sum (D d - g)^2`` over the faces between neighbouring pixels. Its normal
 equations are the 5-point Laplacian with reflective (Neumann) borders, which the type-II DCT
-diagonalises. This is the free-boundary form of DESIGN §7: a cable imprint crosses the image
+diagonalises. This is the free-boundary form, because a cable imprint crosses the image
 border, and a zero-border (DST) solve would pin the depth to zero there and misplace the imprint.
 """
 

@@ -2,7 +2,7 @@
 
 Detection thresholds each pixel against its local mean (markers are small dark dots on a
 smoothly shaded background) and takes connected components: ~10x faster than OpenCV's
-SimpleBlobDetector on a noisy frame (DESIGN §7). Matching assigns the detections to the
+SimpleBlobDetector on a noisy frame (~25 ms). Matching assigns the detections to the
 reference markers optimally (Hungarian method), first by the previous frame's displacement,
 then again with a smoothness term that pulls each marker toward its neighbours' mean
 displacement. Markers that are not found (covered, or pushed out of the frame) take their

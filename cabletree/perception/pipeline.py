@@ -212,7 +212,7 @@ class TactilePipeline:
         return Observation(est, depth, mask, shape, disp, found)
 
     def estimate(self, frame: TactileFrame) -> CableEstimate:
-        """The cable estimate of one frame (DESIGN §7).
+        """The cable estimate of one frame.
 
         Args:
             frame: the tactile frame.

@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 CONTROLLERS: tuple[str, ...] = ("lqr", "p", "open-loop", "open-loop-regrasp")
-"""Pose controllers a run can ask for (DESIGN §8)."""
+"""Pose controllers a run can ask for (docs/concepts/control.md)."""
 
 SKILL_MODULES: tuple[str, ...] = (
     "cabletree.skills.gripper",

@@ -1,4 +1,4 @@
-"""The PyBullet simulation backend (DESIGN §5, §6).
+"""The PyBullet simulation backend (docs/concepts/simulator.md).
 
 ``SimBackend`` is the entry point; ``SimBackend.truth`` is the ground truth for tests,
 metrics and benchmarks only.

@@ -1,4 +1,4 @@
-"""The PyBullet backend: the paper's set-up in simulation (DESIGN §5, docs/frames.md).
+"""The PyBullet backend: the paper's set-up in simulation (docs/frames.md).
 
 Scene: the fixed gripper's pad centre at :data:`FIXED_GRIPPER_POSE` holds the cable's
 beginning; the cable leaves it along +x through the moving gripper (TCP at

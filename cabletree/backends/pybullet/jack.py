@@ -1,7 +1,7 @@
 """The headphone jack: a socket with a 3.5 mm bore, built of primitives.
 
 The bore is a ring of boxes whose inner faces are tangent to a circle of radius
-``pin_radius + clearance`` (DESIGN §5: no triangle meshes; boxes in a ring seat a 3.5 mm pin
+``pin_radius + clearance`` (primitives, no triangle meshes; boxes in a ring seat a 3.5 mm pin
 reliably at 0.05-0.3 mm clearance). The chamfer is a second ring of boxes tilted by 45 deg whose
 inner faces form a cone from the bore radius at ``chamfer_m`` below the top to
 ``bore + chamfer_m`` at the top: each tilted face meets the bore wall exactly at its lower

@@ -1,6 +1,6 @@
 """The cable model: a reduced-coordinate chain of capsules with bending springs.
 
-DESIGN §5 measured that a chain of free capsules joined by point-to-point constraints cannot
+Measured: a chain of free capsules joined by point-to-point constraints cannot
 give both < 1 % stretch and >= 5x real time: the constraint solver lets the chain stretch
 under the grip's friction. This model keeps the capsules but joins them in *reduced
 coordinates*: one PyBullet multibody whose links are the capsules, each joined to the previous

@@ -1,4 +1,4 @@
-"""Simulated GelSight fingertip (DESIGN §6): the true pad contact turned into uint8 images.
+"""Simulated GelSight fingertip: the true pad contact turned into uint8 images.
 
 The renderer sees only the contact geometry the simulator hands it (:class:`PadContact`:
 the cable centreline and radius in the pad frame, the normal and friction forces) and

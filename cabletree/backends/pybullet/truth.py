@@ -1,4 +1,4 @@
-"""Ground truth of the simulated scene (DESIGN §4). For tests, metrics and benchmarks only.
+"""Ground truth of the simulated scene. For tests, metrics and benchmarks only.
 
 Perception, skills and behaviours must never read this: they see what a real robot sees
 (tactile frames, TCP pose, gripper width and current, calibrated landmarks).
@@ -8,7 +8,7 @@ contact on each lower pad (:class:`~cabletree.types.PadContact`, also what the t
 renderer draws), the arc length of the cable at the moving gripper and the arc length followed,
 the plug's pose and insertion depth, and the rope's stretch.
 
-Followed fraction (DESIGN §11): the arc length of cable that passed through the moving
+Followed fraction (the paper's metric): the arc length of cable that passed through the moving
 gripper, divided by the length that can pass (the cable's length minus the arc length at which
 the moving gripper first grasped it), so the ideal value is 1. It is tracked by
 :meth:`GroundTruth.sample`, which the backend calls at :data:`SAMPLE_RATE_HZ` on the sim clock:
@@ -183,7 +183,7 @@ class GroundTruth:
         return float((k + t[k]) * rope.segment_m), self.held()
 
     def cable_state(self) -> CableState:
-        """True ``[y, theta, alpha]`` (DESIGN §3, docs/frames.md)."""
+        """True ``[y, theta, alpha]`` (docs/frames.md)."""
         _, pts, _ = self._axis_samples(0.001, near=self._pad_frame("moving")[0])
         local = self._to_pad(pts, "moving")
         k = int(np.argmin(local[:, 0] ** 2 + 4.0 * local[:, 2] ** 2

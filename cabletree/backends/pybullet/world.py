@@ -27,8 +27,8 @@ README.md stops at 2.5 ms)."""
 
 @dataclass(frozen=True)
 class PhysicsOptions:
-    """Solver settings (DESIGN §5: 1 ms steps; the reduced-coordinate rope needs few
-    iterations because only contacts are solved iteratively).
+    """Solver settings (1 ms steps: docs/concepts/simulator.md; the reduced-coordinate rope needs
+    few iterations because only contacts are solved iteratively).
 
     Friction is PyBullet's cone (isotropic Coulomb) model, its default, set explicitly here
     because the following depends on it: a cable that already slides along the pad also slips

@@ -1,4 +1,4 @@
-"""The hardware backend: UR5 via ur_rtde, Dynamixel grippers, GelSight cameras (DESIGN §12).
+"""The hardware backend: UR5 via ur_rtde, Dynamixel grippers, GelSight cameras.
 
 ``open_real_backend(path)`` is what ``cabletree run --backend real --hardware FILE`` calls.
 A part of the hardware file may name another device kind (``kind:``), which a plugin provides

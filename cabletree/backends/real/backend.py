@@ -1,4 +1,4 @@
-"""The hardware backend: a UR arm, two Dynamixel grippers and GelSight cameras (DESIGN §12).
+"""The hardware backend: a UR arm, two Dynamixel grippers and GelSight cameras.
 
 Each part may instead be of a device kind a plugin provides (``kind:`` in the hardware file,
 :mod:`cabletree.backends.real.config`); :func:`build_ur_arm`, :func:`build_dynamixel_gripper`

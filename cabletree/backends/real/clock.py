@@ -1,4 +1,4 @@
-"""Wall-clock time for the hardware backend (DESIGN §4: the backend's Clock on a real robot)."""
+"""Wall-clock time for the hardware backend (the backend's Clock on a real robot)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A Dynamixel XM430 parallel gripper on dynamixel-sdk (DESIGN §12), paired with
+"""A Dynamixel XM430 parallel gripper on dynamixel-sdk, paired with
 ``backends/pybullet/gripper.py``.
 
 The servo runs in current-based position mode (operating mode 5): the width target becomes a

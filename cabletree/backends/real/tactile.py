@@ -1,4 +1,4 @@
-"""A GelSight fingertip camera through OpenCV (DESIGN §12), paired with
+"""A GelSight fingertip camera through OpenCV, paired with
 ``backends/pybullet/tactile.py``.
 
 One class for every source ``cv2.VideoCapture`` opens: a device index (the sensor's USB
