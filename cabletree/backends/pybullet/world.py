@@ -22,7 +22,7 @@ __all__ = ["MAX_TIME_STEP_S", "PhysicsOptions", "World", "gui_available"]
 
 MAX_TIME_STEP_S = 0.01
 """The longest physics step accepted, ten times the default (the measured rope frontier in
-README.md stops at 2.5 ms)."""
+docs/concepts/simulator.md stops at 2 ms)."""
 
 
 @dataclass(frozen=True)
