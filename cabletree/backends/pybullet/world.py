@@ -22,13 +22,13 @@ __all__ = ["MAX_TIME_STEP_S", "PhysicsOptions", "World", "gui_available"]
 
 MAX_TIME_STEP_S = 0.01
 """The longest physics step accepted, ten times the default (the measured rope frontier in
-README.md stops at 2.5 ms)."""
+docs/concepts/simulator.md stops at 2 ms)."""
 
 
 @dataclass(frozen=True)
 class PhysicsOptions:
-    """Solver settings (DESIGN §5: 1 ms steps; the reduced-coordinate rope needs few
-    iterations because only contacts are solved iteratively).
+    """Solver settings (1 ms steps: docs/concepts/simulator.md; the reduced-coordinate rope needs
+    few iterations because only contacts are solved iteratively).
 
     Friction is PyBullet's cone (isotropic Coulomb) model, its default, set explicitly here
     because the following depends on it: a cable that already slides along the pad also slips
