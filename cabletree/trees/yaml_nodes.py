@@ -13,6 +13,12 @@ import yaml
 from cabletree.behaviours import registry
 from cabletree.config import location_of, node_to_data
 from cabletree.errors import Location, did_you_mean
+from cabletree.trees.leaf_checks import (
+    GivenParam,
+    check_leaf_params,
+    check_leaf_ports,
+    port_value,
+)
 from cabletree.trees.spec import (
     COMPOSITES,
     DECORATORS,
@@ -23,7 +29,6 @@ from cabletree.trees.spec import (
     PortValue,
     Problem,
     TreeDef,
-    check_constant,
 )
 
 __all__ = ["NodeParser"]
@@ -222,60 +227,20 @@ class NodeParser:
         spec.params = self._params(behaviour, loc, keys.get("params"))
         if "ports" in keys:
             spec.ports = self._port_values(keys["ports"][1])
-        ports = {p.name: p for p in behaviour.ports()}
-        for port_name, value in spec.ports.items():
-            port = ports.get(port_name)
-            if port is None:
-                choices = ", ".join(ports) or "none"
-                self._problem(value.loc, f"behaviour '{target}' has no port '{port_name}'"
-                              f"{did_you_mean(port_name, ports)} (ports: {choices})")
-            elif value.ref is None:
-                if port.direction == "out":
-                    self._problem(value.loc, f"output port '{port_name}' of '{target}' must "
-                                  "name a blackboard key, as \"{key}\"")
-                else:
-                    converted, problem = check_constant(port.info.data_type, value.const)
-                    if problem:
-                        self._problem(value.loc, f"port '{port_name}' of '{target}': {problem}")
-                    value.const = converted
-        for port in ports.values():
-            if port.must_be_wired and port.name not in spec.ports:
-                self._problem(loc, f"behaviour '{target}' needs its input port "
-                              f"'{port.name}' ({registry.type_name(port.info.data_type)}) wired "
-                              "under 'ports:'")
+        check_leaf_ports(behaviour, loc, spec.ports, self.problems)
         return spec
 
     def _params(self, behaviour: registry.BehaviourSpec, loc: Location,
                 entry: tuple[yaml.Node, yaml.Node] | None) -> dict[str, Any]:
-        given: _Entries = {}
+        given: dict[str, GivenParam] = {}
         if entry is not None:
             node = entry[1]
             if isinstance(node, yaml.MappingNode):
-                given = {k.value: (k, v) for k, v in node.value}
+                given = {k.value: (self._loc(k), self._loc(v), node_to_data(v, self.path))
+                         for k, v in node.value}
             elif not (isinstance(node, yaml.ScalarNode) and node.tag.endswith(":null")):
                 self._problem(self._loc(node), "'params' must be a mapping")
-        out: dict[str, Any] = {}
-        for key, (key_node, value_node) in given.items():
-            param = behaviour.param_index.get(key)
-            if param is None:
-                names = ", ".join(behaviour.param_index) or "none"
-                self._problem(self._loc(key_node), f"behaviour '{behaviour.name}' has no "
-                              f"parameter '{key}'{did_you_mean(key, behaviour.param_index)} "
-                              f"(parameters: {names})")
-                continue
-            value, problem = param.check(node_to_data(value_node, self.path))
-            if problem:
-                self._problem(self._loc(value_node), problem)
-            else:
-                out[key] = value
-        for param in behaviour.params:
-            if param.name not in given:
-                if param.required:
-                    self._problem(loc, f"behaviour '{behaviour.name}' needs parameter "
-                                  f"'{param.name}' ({param.type_text()})")
-                else:
-                    out[param.name] = param.default
-        return out
+        return check_leaf_params(behaviour, loc, given, self.problems)
 
     def _port_values(self, node: yaml.Node) -> dict[str, PortValue]:
         out: dict[str, PortValue] = {}
@@ -284,22 +249,10 @@ class NodeParser:
                           "\"{blackboard_key}\" or constants")
             return out
         for key_node, value_node in node.value:
-            loc = self._loc(value_node)
-            value = node_to_data(value_node, self.path)
-            if isinstance(value, str) and ("{" in value or "}" in value):
-                key = value.strip()
-                if not (key.startswith("{") and key.endswith("}")
-                        and KEY_RE.match(key[1:-1].strip())):
-                    self._problem(loc, f"bad blackboard reference {value!r}: write \"{{key}}\" "
-                                  "with a name of letters, digits and '_' ('/' separates "
-                                  "namespaces)")
-                    continue
-                out[key_node.value] = PortValue(loc, ref=key[1:-1].strip())
-            elif value is None:
-                self._problem(loc, f"port '{key_node.value}' is empty: give \"{{key}}\" or a "
-                              "constant")
-            else:
-                out[key_node.value] = PortValue(loc, const=value)
+            value = port_value(self._loc(value_node), key_node.value,
+                               node_to_data(value_node, self.path), self.problems)
+            if value is not None:
+                out[key_node.value] = value
         return out
 
     def _subtree_ref(self, loc: Location, keys: _Entries) -> NodeSpec | None:
