@@ -19,7 +19,8 @@ from cabletree.errors import CabletreeError, TreeError
 
 __all__ = ["build_parser", "main"]
 
-COMMAND_MODULES: tuple[str, ...] = ("cabletree.cli.run", "cabletree.cli.model", "cabletree.bench",
+COMMAND_MODULES: tuple[str, ...] = ("cabletree.cli.run", "cabletree.cli.export",
+                                     "cabletree.cli.model", "cabletree.bench",
                                      "cabletree.viz", "cabletree.cli.hardware",
                                      "cabletree.cli.calibrate", "cabletree.cli.hil",
                                      "cabletree.cli.cables")

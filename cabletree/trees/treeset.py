@@ -8,10 +8,10 @@ from typing import Any
 import py_trees
 
 from cabletree.errors import Location, TreeError, did_you_mean
+from cabletree.trees import btcpp_source, yaml_source
 from cabletree.trees.build import instantiate
 from cabletree.trees.checks import verify
 from cabletree.trees.spec import Problem, TreeDef
-from cabletree.trees.yaml_source import load
 
 __all__ = ["TreeSet", "build_tree", "load_trees"]
 
@@ -72,6 +72,9 @@ def _raise_if_problems(problems: list[Problem], files: list[str]) -> None:
 def load_trees(path: str | os.PathLike[str]) -> TreeSet:
     """Load and validate a tree file and everything it imports.
 
+    YAML, or BehaviorTree.CPP v4 XML (by the extension ``.xml``, or a file starting with
+    ``<?xml`` or ``<root``); both are validated alike.
+
     Args:
         path: the tree file.
 
@@ -83,7 +86,8 @@ def load_trees(path: str | os.PathLike[str]) -> TreeSet:
     """
     src = str(path)
     problems: list[Problem] = []
-    parsed = load(src, problems)
+    source = btcpp_source if btcpp_source.is_btcpp_file(src) else yaml_source
+    parsed = source.load(src, problems)
     verify(parsed, problems)
     _raise_if_problems(problems, parsed.files)
     return TreeSet(src, parsed.trees, parsed.main, parsed.files)
