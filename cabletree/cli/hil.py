@@ -195,8 +195,8 @@ def _hil(args: argparse.Namespace) -> int:
             tree=args.tree, tree_name=args.tree_name, backend="real", cable=args.cable,
             controller=args.controller, speed=args.speed, seed=args.seed, gui=False,
             hardware=info["hardware"], max_time=args.max_time, log=args.log, json=args.json,
-            verbose=args.verbose, record=None, faults=None, jack_clearance=args.jack_clearance,
-            jack_error=args.jack_error,
+            verbose=args.verbose, groot=args.groot, record=None, faults=None,
+            jack_clearance=args.jack_clearance, jack_error=args.jack_error,
             **{field: None for field in _fault_fields()})
         try:
             return _run(run_args, observers=[keeps_up], finish=finish)

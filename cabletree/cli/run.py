@@ -33,7 +33,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The arguments every command that runs a tree takes (``run``, ``hil``)."""
     from cabletree.skills.context import CONTROLLERS
 
-    p.add_argument("tree", help="tree file (YAML)")
+    p.add_argument("tree", help="tree file (YAML or BehaviorTree.CPP XML)")
     p.add_argument("--tree-name", metavar="NAME", help="tree of the file to run (default: main)")
     p.add_argument("--cable", default="headphone", metavar="NAME|FILE",
                    help="cable preset or cable file (default: headphone)")
@@ -48,6 +48,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--verbose", action="store_true",
                    help="print the tree's status (ascii snapshot) once a second of backend time")
+    p.add_argument("--groot", type=int, nargs="?", const=1667, metavar="PORT",
+                   help="serve the running tree to Groot2's monitor on PORT (default 1667; "
+                        "PORT+1 is taken too)")
 
 
 def add_jack_arguments(group: argparse._ArgumentGroup) -> None:
@@ -284,6 +287,13 @@ def _run(args: argparse.Namespace, observers: Sequence[Callable[..., None]] = ()
                 from cabletree.viz import VideoRecorder
 
                 observers.append(VideoRecorder(args.record, context))
+            groot_port = getattr(args, "groot", None)
+            if groot_port is not None:
+                from cabletree.trees.groot import GrootMonitor
+
+                observers.append(GrootMonitor(root, name, groot_port))
+                print(f"cabletree: Groot2 monitor on port {groot_port} (connect Groot2's "
+                      f"monitor to this host, port {groot_port})", file=sys.stderr)
             try:
                 result = run_tree(root, context, max_time_s=args.max_time, log=log,
                                   tree_name=name, observers=observers)
