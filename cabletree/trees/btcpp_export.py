@@ -15,6 +15,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from cabletree.behaviours import registry
+from cabletree.errors import TreeError
 from cabletree.trees.btcpp_names import (
     BUILTIN_IDS,
     CUSTOM_MODELS,
@@ -125,6 +126,10 @@ def _node(spec: NodeSpec, ids: set[str]) -> ET.Element:
     elif spec.kind != "subtree":
         attrs.update(spec_to_btcpp(spec.kind, spec.options)[1])
     for port_name, value in spec.ports.items():
+        if port_name in attrs:
+            raise TreeError([(value.loc, f"'{spec.target}' sets both its parameter and its "
+                              f"port '{port_name}': BehaviorTree.CPP XML holds one attribute "
+                              "a name (leave the parameter at its default to export)")])
         attrs[port_name] = f"{{{value.ref}}}" if value.ref is not None else text_of(value.const)
     element = ET.Element(ident, attrs)
     for child in spec.children:
@@ -149,6 +154,10 @@ def export_btcpp(trees: dict[str, TreeDef], main: str | None) -> str:
 
     Returns:
         The document's text.
+
+    Raises:
+        TreeError: a behaviour sets a parameter and a port of the same name, which one XML
+            attribute cannot hold.
     """
     attrs: dict[str, Any] = {"BTCPP_format": "4"}
     if main is not None:
