@@ -245,12 +245,12 @@ class GrootMonitor:
         return header.type
 
     def _blackboards(self, names: str) -> dict[str, Any]:
-        """The requested blackboards: the tree's (its name, or empty) is every key; another
-        name, the keys of that subtree instance's namespace."""
+        """The requested blackboards, keys relative to them: the tree's (its name, or empty)
+        holds every key; another name, the keys of that subtree instance's namespace."""
         storage = dict(py_trees.blackboard.Blackboard.storage)
         out: dict[str, Any] = {}
         for name in filter(None, (n.strip() for n in names.split(";"))) if names else [""]:
             prefix = "/" if name in ("", self.tree_name) else f"/{name.strip('/')}/"
-            out[name] = {key: _plain(value) for key, value in storage.items()
+            out[name] = {key[len(prefix):]: _plain(value) for key, value in storage.items()
                          if key.startswith(prefix)}
         return out
