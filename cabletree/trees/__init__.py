@@ -1,4 +1,4 @@
-"""Task trees from YAML: load, verify, then instantiate py_trees trees.
+"""Task trees from YAML or BehaviorTree.CPP XML: load, verify, then instantiate py_trees trees.
 
 Schema version 1::
 
@@ -33,12 +33,17 @@ expansion and subtree expansion, rejects duplicate keys, and collects every prob
 
 The phases, one module each:
 
-- load (:mod:`~cabletree.trees.yaml_source`, with :mod:`~cabletree.trees.yaml_nodes`): files
-  read and parsed into the specs of :mod:`~cabletree.trees.spec`;
+- load (:mod:`~cabletree.trees.yaml_source`, with :mod:`~cabletree.trees.yaml_nodes`; for
+  BehaviorTree.CPP v4 XML :mod:`~cabletree.trees.btcpp_source`; both check leaves with
+  :mod:`~cabletree.trees.leaf_checks`): files read and parsed into the specs of
+  :mod:`~cabletree.trees.spec`;
 - verify (:mod:`~cabletree.trees.checks`): subtree references, cycles, sizes and ``main``;
 - instantiate (:mod:`~cabletree.trees.build`): py_trees behaviours, ports wired;
 
 and the runner (:mod:`~cabletree.trees.runner`), which ticks a built tree on the robot.
+Trees are written as BehaviorTree.CPP XML by :mod:`~cabletree.trees.btcpp_export`, and a
+running tree is served to Groot2's monitor by :mod:`~cabletree.trees.groot`
+(``docs/groot.md``).
 
 :func:`load_trees` runs the first two and returns a :class:`TreeSet`, whose
 :meth:`~TreeSet.build` runs the third; :func:`build_tree` runs all three.
