@@ -222,6 +222,16 @@ def test_a_monitor_hands_the_final_statuses_to_a_client_after_the_run(kinematic_
 # ----------------------------------------------------------------------------- cabletree run
 
 
+@pytest.mark.parametrize("argv, port", [
+    (["run", "t.yaml"], None), (["run", "t.xml", "--groot"], 1667),
+    (["run", "t.yaml", "--groot", "1700"], 1700), (["hil", "t.yaml", "--groot"], 1667),
+])
+def test_run_and_hil_take_groot_with_its_default_port(argv, port):
+    from cabletree.cli.main import build_parser
+
+    assert build_parser().parse_args(argv).groot == port
+
+
 def test_a_groot2_client_watches_cabletree_run():
     port = free_port()
     proc = subprocess.Popen(
