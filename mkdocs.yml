@@ -66,6 +66,7 @@ nav:
       - Running on hardware: tutorials/hardware.md
       - Bring-up of a new lab: bringup.md
       - Writing a plugin: plugins.md
+      - Groot2, editing and watching: groot.md
   - Concepts:
       - Architecture and data flow: architecture.md
       - Frames and set-up: frames.md
