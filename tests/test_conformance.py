@@ -5,7 +5,6 @@ kit catching devices that break the contract."""
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -143,16 +142,12 @@ def camera_videos(tmp_path_factory) -> Path:
 @pytest.fixture
 def servo_bus(monkeypatch):
     """Two emulated XM430s on one port, given time to answer (as in test_real_gripper)."""
-    import dynamixel_sdk.port_handler as ph
-    from peers.dynamixel_emulator import DynamixelBus, Servo
+    from peers.dynamixel_emulator import DynamixelBus, Servo, patient_sdk
 
-    monkeypatch.setattr(ph, "LATENCY_TIMER", 25)
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
-    bus = DynamixelBus([Servo(1, 1800), Servo(2, 1800)])
-    yield bus
-    bus.close()
-    sys.setswitchinterval(old)
+    with patient_sdk(monkeypatch):
+        bus = DynamixelBus([Servo(1, 1800), Servo(2, 1800)])
+        yield bus
+        bus.close()
 
 
 @pytest.fixture

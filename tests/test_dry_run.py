@@ -17,7 +17,7 @@ pytest.importorskip("rtde_control")
 pytest.importorskip("dynamixel_sdk")
 
 from peers.camera_emulator import write_videos
-from peers.dynamixel_emulator import DynamixelBus, Servo
+from peers.dynamixel_emulator import DynamixelBus, Servo, patient_sdk
 
 from cabletree.backends.real import open_real_backend
 from cabletree.backends.real.arm import URArm, set_speed_slider
@@ -57,13 +57,8 @@ trees:
 @pytest.fixture(autouse=True)
 def patient_bus(monkeypatch):
     """As in test_real_backend: give the in-process servo emulator time to answer."""
-    import dynamixel_sdk.port_handler as ph
-
-    monkeypatch.setattr(ph, "LATENCY_TIMER", 25)
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
-    yield
-    sys.setswitchinterval(old)
+    with patient_sdk(monkeypatch):
+        yield
 
 
 @pytest.fixture(scope="module")

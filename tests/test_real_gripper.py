@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import sys
 import time
 import warnings
 from pathlib import Path
@@ -23,6 +22,7 @@ from peers.dynamixel_emulator import (  # noqa: E402
     DynamixelBus,
     Servo,
     crc16,
+    patient_sdk,
     wait_until,
 )
 
@@ -51,14 +51,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def slow_latency_timer(monkeypatch):
     """Allow the emulator thread ~50 ms to answer (the SDK assumes a 16 ms USB latency timer;
     a Python emulator sharing a busy machine can be descheduled longer than that)."""
-    import dynamixel_sdk.port_handler as ph
-
-    monkeypatch.setattr(ph, "LATENCY_TIMER", 25)
-    # and hand the GIL over quickly between the SDK's polling loop and the emulator thread
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
-    yield
-    sys.setswitchinterval(old)
+    with patient_sdk(monkeypatch):
+        yield
 
 
 @pytest.fixture

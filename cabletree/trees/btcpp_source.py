@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from xml.parsers import expat
 
 from cabletree.behaviours import registry
-from cabletree.config import MAX_DEPTH, read_text
+from cabletree.config import MAX_DEPTH
 from cabletree.errors import ConfigError, Location, did_you_mean
 from cabletree.trees.btcpp_names import (
     BUILTIN_IDS,
@@ -61,6 +61,7 @@ from cabletree.trees.spec import (
     PortValue,
     Problem,
     TreeDef,
+    read_once,
 )
 
 __all__ = ["Element", "is_btcpp_file", "load", "parse_xml"]
@@ -185,19 +186,8 @@ class _Source:
 
     def load_file(self, path: str, included_at: Location | None) -> None:
         """Read and parse one file (once), following its includes first."""
-        key = os.path.realpath(path)
-        if key in self._loaded:
-            return
-        self._loaded.add(key)
-        try:
-            text = read_text(path)
-        except ConfigError as exc:
-            if exc.where is not None and exc.where.line:
-                self._problem(exc.where, exc.message)
-            elif included_at is not None:
-                self._problem(included_at, f"cannot include '{path}': {exc.message}")
-            else:
-                self._problem(Location(path), exc.message)
+        text = read_once(path, self._loaded, self.problems, included_at, "include")
+        if text is None:
             return
         self.parsed.files.append(path)
         try:

@@ -109,18 +109,18 @@ class RunResult:
         return out
 
 
-def _probe_fields(backend: Any, cable_length_m: float | None) -> dict[str, Any]:
+def _probe_fields(probes: Sequence[Any], cable_length_m: float | None) -> dict[str, Any]:
     """The backend's probes' summary fields (:meth:`~cabletree.metrics.TruthProbe.
     result_fields`): followed fraction and length, plug seated, each None when no probe
     knows it.
 
     Args:
-        backend: the backend (a real one has no probes: all values None).
+        probes: the backend's probes (a real robot has none: all values None).
         cable_length_m: the cable's length, to turn an arc length into a fraction.
     """
     out: dict[str, Any] = {"followed_fraction": None, "followed_m": None, "inserted": None,
                            "plug": None}
-    for probe in _probes(backend):
+    for probe in probes:
         for key, value in probe.result_fields(cable_length_m).items():
             if value is not None:
                 out[key] = value
@@ -138,7 +138,7 @@ def _estimate_record(est: Any) -> dict[str, Any]:
 
 
 def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
-                 t: float, brief: bool = False) -> dict[str, Any]:
+                 t: float, brief: bool = False, probes: Sequence[Any] = ()) -> dict[str, Any]:
     """One run-log record: what the robot sensed and commanded this tick, the tree's state,
     and what the backend's probes add (the simulator's ground truth, for replay and metrics);
     ``brief``: the time, the tree's state and the TCP pose only."""
@@ -168,7 +168,7 @@ def _tick_record(tree: py_trees.trees.BehaviourTree, context: RobotContext,
     stats = context.stats
     record["regrasps"] = stats.regrasps
     record["emergency_regrasps"] = stats.emergency_regrasps
-    for probe in _probes(backend):
+    for probe in probes:
         record.update(probe.tick_record())
     return record
 
@@ -234,6 +234,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
     ticks = 0
     exit_signal: int | None = None
     kept: dict[str, int] = {}
+    probes = _probes(backend)  # the backend's own measurements of this episode (sim: truth)
     # a sink that keeps only the TCP path (a benchmark's) is spared the full record, whose
     # ground truth (the smooth cable axis at the pad, each tick) was a sixth of a trial
     brief = bool(getattr(log, "brief_records", False))
@@ -246,7 +247,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
             tree.tick()
             ticks += 1
             if log is not None:
-                log.tick(_tick_record(tree, context, clock.now() - t0, brief))
+                log.tick(_tick_record(tree, context, clock.now() - t0, brief, probes))
                 _keep_frames(context, log, kept)
             _sample_force(backend)
             for observer in observers:
@@ -273,7 +274,7 @@ def run_tree(root: py_trees.behaviour.Behaviour, context: RobotContext, *,
             error = "; ".join(problems)
         threads.close()
     result = _summary(context, status, ticks, clock.now() - t0,
-                      time.perf_counter() - wall_start, tree_name)
+                      time.perf_counter() - wall_start, tree_name, probes)
     result.cpu_time_s = time.process_time() - cpu_start
     result.error, result.exception = error, exception
     result.exit_signal = exit_signal
@@ -303,10 +304,10 @@ def _make_safe(tree: py_trees.trees.BehaviourTree, context: RobotContext) -> lis
 
 
 def _summary(context: RobotContext, status: str, ticks: int, sim_time_s: float,
-             wall_time_s: float, tree_name: str) -> RunResult:
+             wall_time_s: float, tree_name: str, probes: Sequence[Any] = ()) -> RunResult:
     config, stats = context.config, context.stats
     cable = config.cable
-    truth = _probe_fields(context.backend, cable.length_m if cable is not None else None)
+    truth = _probe_fields(probes, cable.length_m if cable is not None else None)
     distance = truth["followed_m"]
     if distance is None and stats.follow_distance_m > 0:
         distance = stats.follow_distance_m

@@ -7,6 +7,7 @@ The load phase (:mod:`cabletree.trees.yaml_source`) produces these, the verify p
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -15,7 +16,8 @@ from typing import Any
 from py_trees.ports_utils import is_instance_of_type
 
 from cabletree.behaviours import registry
-from cabletree.errors import Location, did_you_mean
+from cabletree.config import read_text
+from cabletree.errors import ConfigError, Location, did_you_mean
 from cabletree.types import Pose
 
 __all__ = [
@@ -35,6 +37,7 @@ __all__ = [
     "Problem",
     "TreeDef",
     "check_constant",
+    "read_once",
 ]
 
 SCHEMA_VERSION = 1
@@ -218,3 +221,31 @@ def check_constant(data_type: Any, value: Any) -> tuple[Any, str | None]:
         return None, (f"expects {registry.type_name(data_type)}, got {type(value).__name__} "
                       f"{value!r}")
     return value, None
+
+
+def read_once(path: str, loaded: set[str], problems: list[Problem],
+              referred_at: Location | None, verb: str) -> str | None:
+    """The text of a tree file not read before (by its real path), or None: already read, or
+    unreadable (the problem recorded).
+
+    Args:
+        path: the file.
+        loaded: the real paths read so far; ``path``'s is added.
+        problems: where an unreadable file is recorded.
+        referred_at: the entry naming the file (an import or include); None for the main file.
+        verb: how that entry names it, for the message (``"import"``, ``"include"``).
+    """
+    key = os.path.realpath(path)
+    if key in loaded:
+        return None
+    loaded.add(key)
+    try:
+        return read_text(path)
+    except ConfigError as exc:
+        if exc.where is not None and exc.where.line:
+            problems.append((exc.where, exc.message))
+        elif referred_at is not None:
+            problems.append((referred_at, f"cannot {verb} '{path}': {exc.message}"))
+        else:
+            problems.append((Location(path), exc.message))
+        return None

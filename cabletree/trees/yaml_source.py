@@ -11,9 +11,16 @@ import os
 
 import yaml
 
-from cabletree.config import MAX_DEPTH, compose_file, location_of, read_text
+from cabletree.config import MAX_DEPTH, compose_file, location_of
 from cabletree.errors import ConfigError, Location, did_you_mean
-from cabletree.trees.spec import MAX_YAML_NODES, NAME_RE, SCHEMA_VERSION, ParsedTrees, Problem
+from cabletree.trees.spec import (
+    MAX_YAML_NODES,
+    NAME_RE,
+    SCHEMA_VERSION,
+    ParsedTrees,
+    Problem,
+    read_once,
+)
 from cabletree.trees.yaml_nodes import NodeParser
 
 __all__ = ["load"]
@@ -127,19 +134,8 @@ class _Source:
             path: the file.
             imported_at: the ``import`` entry naming it; None for the main file.
         """
-        key = os.path.realpath(path)
-        if key in self._loaded:
-            return
-        self._loaded.add(key)
-        try:
-            text = read_text(path)
-        except ConfigError as exc:
-            if exc.where is not None and exc.where.line:
-                self._problem(exc.where, exc.message)
-            elif imported_at is not None:
-                self._problem(imported_at, f"cannot import '{path}': {exc.message}")
-            else:
-                self._problem(Location(path), exc.message)
+        text = read_once(path, self._loaded, self.problems, imported_at, "import")
+        if text is None:
             return
         self.parsed.files.append(path)
         guard = _YamlGuard(path, self.problems)
