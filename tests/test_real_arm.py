@@ -437,3 +437,22 @@ def test_limits_from_the_caller_are_enforced(emulator):
         assert max(speeds) <= 0.02 + 1e-9
     finally:
         a.close()
+
+
+def test_a_bounded_call_reports_one_that_never_returns_and_passes_on_errors():
+    import threading
+
+    from cabletree.backends.real.arm import _returns_within
+
+    release = threading.Event()
+    start = time.monotonic()
+    assert not _returns_within(release.wait, 0.2, "stuck stop")  # a stop ur_rtde never ends
+    assert time.monotonic() - start < 1.0
+    release.set()
+    assert _returns_within(lambda: None, 1.0, "quick stop")
+
+    def fails():
+        raise RuntimeError("Connection reset by peer")
+
+    with pytest.raises(RuntimeError, match="reset by peer"):
+        _returns_within(fails, 1.0, "failing stop")

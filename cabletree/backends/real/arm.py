@@ -92,6 +92,12 @@ command (one cycle is the least that cannot overwrite a motion command unread)."
 STOP_DECEL_M_S2 = 10.0
 """Deceleration of every stop (speedStop, servoStop, stopL): the controller's own default."""
 
+STOP_WAIT_S = 1.0
+"""Bound on ur_rtde's stop commands. A link that drops as a stop goes out can leave ur_rtde
+polling for the controller's acknowledgement for ever (measured against the emulated link
+drop: 1 run in 7 hung in ``speedStop``); after this long the link counts as lost, the call is
+abandoned to its thread, and the controller's watchdog stops the arm."""
+
 TOOL_TOLERANCE = 1e-6
 """Read-back TCP offset and payload must match the hardware file to this (m, rad, kg)."""
 
@@ -302,6 +308,7 @@ class URArm(Arm):
         self.tcp_offset_readback: tuple[float, ...] | None = None
         self.payload_readback: tuple[float, tuple[float, ...]] | None = None
         self._link_ok = True  # False once the link is lost or stale: then send nothing more
+        self._wedged = False  # a stop never returned: its thread keeps the control interface
         self._closed = False
         self._servoing = False
         self._moving = False
@@ -757,16 +764,25 @@ class URArm(Arm):
                     or not self._control.isProgramRunning()):
                 self._servoing = False
                 return
-            decel = STOP_DECEL_M_S2
+            control, moving, servoing = self._control, self._moving, self._servoing
+            self._servoing = False
+
+            def stop() -> None:
+                if moving:
+                    control.stopL(STOP_DECEL_M_S2)
+                if servoing:
+                    control.servoStop(STOP_DECEL_M_S2)
+                control.speedStop(STOP_DECEL_M_S2)
+
             try:
-                if self._moving:
-                    self._control.stopL(decel)
-                if self._servoing:
-                    self._control.servoStop(decel)
-                self._control.speedStop(decel)
+                if not _returns_within(stop, STOP_WAIT_S, f"URArm stop ({self.host})"):
+                    self._link_ok = False
+                    self._wedged = True
+                    self._supervisor_fault(f"the controller did not acknowledge a stop within "
+                                           f"{STOP_WAIT_S:g} s (lost link); its watchdog stops "
+                                           f"the arm")
             except RuntimeError:
                 self._link_ok = False  # the link died meanwhile: the controller stops by itself
-            self._servoing = False
 
     def _alive(self) -> bool:
         """Whether the controller's timestamp advanced within the last three cycles (no
@@ -797,7 +813,9 @@ class URArm(Arm):
         return False
 
     def _disconnect(self) -> None:
-        for iface in (self._control, self._receive):
+        # a wedged control interface is left to the thread stuck in it (disconnecting it, or
+        # its destructor, would wait on that call)
+        for iface in (None if self._wedged else self._control, self._receive):
             if iface is not None:
                 with contextlib.suppress(RuntimeError):
                     iface.disconnect()
@@ -822,3 +840,25 @@ class URArm(Arm):
                 # Destroy the bindings now, not at interpreter exit (their destructors
                 # disconnect again and must not run while the runtime is being torn down).
                 self._control = self._receive = None
+
+
+def _returns_within(call: Callable[[], object], timeout_s: float, name: str) -> bool:
+    """Run ``call`` in a daemon thread; whether it returned within ``timeout_s``. Its exception
+    is raised here; a call that has not returned is left running (it holds what it uses)."""
+    done = threading.Event()
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            call()
+        except BaseException as exc:  # handed to the caller
+            errors.append(exc)
+        finally:
+            done.set()
+
+    threading.Thread(target=run, name=name, daemon=True).start()
+    if not done.wait(timeout_s):
+        return False
+    if errors:
+        raise errors[0]
+    return True
